@@ -1,0 +1,198 @@
+"""Forward pass of Algorithm 1: the ODE of ``z = [x; x_c; int L]``.
+
+.. math::
+
+    \\dot z = f_z(t, z, p) = \\begin{bmatrix} F(t, s, p, r) \\\\ L(t, s, p, r) \\end{bmatrix},
+    \\qquad z(t_0) = \\begin{bmatrix} x_0 \\\\ x_{c0} \\\\ 0 \\end{bmatrix},
+
+solved with an adaptive diffrax solver (Tsit5 by default), optionally with dense
+output for the interpolating and quadrature adjoints. The per-scenario cost is
+``J_j = z(t_f)[-1] + phi(s(t_f))``.
+
+A terminating event stops a scenario as soon as its state is non-finite or leaves
+the problem's valid region, so a diverging scenario does not hold back the others
+under ``vmap`` (they advance in lockstep). Step-size collapse is caught by a
+``dtmin`` (``dt_min_reached``), and ``max_steps`` bounds every solve.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import diffrax as dfx
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optimistix as optx
+
+from ctpg.problem import Problem
+
+Array = jax.Array
+
+# Per-scenario status codes (ScenarioResult.status).
+OK = 0
+LEFT_VALID_REGION = 1  # terminating event: state non-finite or outside the valid region
+SOLVER_FAILED = 2  # max_steps reached, step size collapsed, or another solver failure
+BACKWARD_FAILED = 3  # the backward (costate) solve failed or gave a non-finite gradient
+NONFINITE_COST = 4  # the cost itself is not finite
+STATUS_NAMES = {
+    OK: "ok",
+    LEFT_VALID_REGION: "left valid region",
+    SOLVER_FAILED: "solver failed",
+    BACKWARD_FAILED: "backward solve failed",
+    NONFINITE_COST: "non-finite cost",
+}
+
+
+def make_solver(name: str) -> dfx.AbstractSolver:
+    """A diffrax solver by class name (``"Tsit5"``, ``"Dopri5"``, ``"Euler"``, ...)."""
+    cls = getattr(dfx, name, None)
+    if not (isinstance(cls, type) and issubclass(cls, dfx.AbstractSolver)):
+        raise ValueError(f"unknown diffrax solver {name!r}")
+    return cls()
+
+
+def dtmin(problem: Problem, dtype: Any) -> float:
+    """Smallest step before a solve counts as failed (step-size collapse)."""
+    t0, t1 = problem.t_span
+    return max((t1 - t0) * 1e-10, 100 * float(jnp.finfo(dtype).eps) * max(abs(t0), abs(t1), 1.0))
+
+
+def controller(problem: Problem, dtype: Any, rtol: float, atol: float, norm: Any = optx.rms_norm) -> dfx.PIDController:
+    return dfx.PIDController(rtol=rtol, atol=atol, norm=norm, dtmin=dtmin(problem, dtype), force_dtmin=False)
+
+
+def augmented_field(problem: Problem) -> dfx.ODETerm:
+    """``f_z``: closed-loop dynamics with the running cost appended; ``args = (p, r)``."""
+
+    def f(t: Array, z: Array, args: tuple[Array, Array]) -> Array:
+        p, r = args
+        ds, L = problem.closed_loop(t, z[:-1], p, r)
+        return jnp.concatenate([ds, L[None]])
+
+    return dfx.ODETerm(f)
+
+
+def validity_event(problem: Problem) -> dfx.Event:
+    """Terminate once the closed-loop state is non-finite or leaves the valid region."""
+
+    def cond(t: Array, z: Array, args: Any, **kwargs: Any) -> Array:
+        return ~problem.in_valid_region(z[:-1])
+
+    return dfx.Event(cond)
+
+
+def status_of(sol: dfx.Solution) -> Array:
+    """Map a diffrax result to a ctpg status code."""
+    ok = sol.result == dfx.RESULTS.successful
+    event = sol.result == dfx.RESULTS.event_occurred
+    return jnp.where(ok, OK, jnp.where(event, LEFT_VALID_REGION, SOLVER_FAILED)).astype(jnp.int32)
+
+
+def solve_forward(
+    problem: Problem,
+    p: Array,
+    x0: Array,
+    r: Array,
+    *,
+    dense: bool = False,
+    ts: Array | None = None,
+    solver: str | None = None,
+    dt: float | None = None,
+    adjoint: dfx.AbstractAdjoint | None = None,
+    rtol: float | None = None,
+    atol: float | None = None,
+) -> dfx.Solution:
+    """Solve ``z' = f_z`` over ``t_span`` for one scenario.
+
+    ``dt`` selects fixed steps (no error control); otherwise the problem's
+    adaptive settings apply (``rtol``/``atol`` override them). ``ts`` adds saved
+    points; the final point is always saved (``sol.ys[-1]``).
+    """
+    t0, t1 = problem.t_span
+    s0 = problem.s0(x0, r)
+    z0 = jnp.concatenate([s0, jnp.zeros((1,), s0.dtype)])
+    settings = problem.solver
+    if dt is None:
+        step = controller(problem, z0.dtype, settings.rtol if rtol is None else rtol, settings.atol if atol is None else atol)
+        dt0, max_steps = settings.dt0, settings.max_steps
+    else:
+        step = dfx.ConstantStepSize()
+        dt0 = dt
+        max_steps = int(round((t1 - t0) / dt)) + 1
+    saveat = dfx.SaveAt(t1=True, dense=dense) if ts is None else dfx.SaveAt(ts=ts, t1=True, dense=dense)
+    return dfx.diffeqsolve(
+        augmented_field(problem),
+        make_solver(solver or settings.solver),
+        t0,
+        t1,
+        dt0,
+        z0,
+        args=(p, r),
+        stepsize_controller=step,
+        saveat=saveat,
+        event=validity_event(problem),
+        max_steps=max_steps,
+        adjoint=adjoint if adjoint is not None else dfx.RecursiveCheckpointAdjoint(),
+        throw=False,
+    )
+
+
+def final_cost(problem: Problem, sol: dfx.Solution, r: Array) -> Array:
+    """``J_j = int L dt + phi(s(t_f))`` from a forward solution."""
+    zf = sol.ys[-1]
+    return zf[-1] + problem.terminal(zf[:-1], r)
+
+
+class ScenarioResult(eqx.Module):
+    """Per-scenario outcome of a cost or cost-and-gradient evaluation.
+
+    ``cost`` is already the documented penalty (``problem.failure_cost``) and
+    ``grad`` zero where ``status != OK``; ``raw_cost`` keeps the unpenalised value
+    (may be non-finite). ``x0_error`` is the backsolve reconstruction error
+    ``||s_back(t_0) - s_0||_inf / max(1, ||s_0||_inf)`` (0 for other methods).
+    """
+
+    cost: Array
+    raw_cost: Array
+    grad: Array
+    status: Array
+    t_end: Array
+    fwd_accepted: Array
+    fwd_rejected: Array
+    bwd_accepted: Array
+    bwd_rejected: Array
+    x0_error: Array
+
+    @property
+    def failed(self) -> Array:
+        return self.status != OK
+
+
+def finalise(
+    problem: Problem,
+    cost: Array,
+    grad: Array,
+    status: Array,
+    fwd: dfx.Solution,
+    bwd_stats: tuple[Array, Array] | None = None,
+    x0_error: Array | None = None,
+) -> ScenarioResult:
+    """Apply the failure policy: a failed scenario costs ``failure_cost``, gradient 0."""
+    status = jnp.where((status == OK) & ~jnp.isfinite(cost), NONFINITE_COST, status)
+    status = jnp.where((status == OK) & ~jnp.all(jnp.isfinite(grad)), BACKWARD_FAILED, status)
+    failed = status != OK
+    zero = jnp.zeros((), jnp.int32)
+    acc, rej = bwd_stats if bwd_stats is not None else (zero, zero)
+    return ScenarioResult(
+        cost=jnp.where(failed, jnp.asarray(problem.failure_cost, cost.dtype), cost),
+        raw_cost=cost,
+        grad=jnp.where(failed, jnp.zeros_like(grad), grad),
+        status=status.astype(jnp.int32),
+        t_end=jnp.asarray(fwd.ts[-1], cost.dtype),
+        fwd_accepted=jnp.asarray(fwd.stats["num_accepted_steps"], jnp.int32),
+        fwd_rejected=jnp.asarray(fwd.stats["num_rejected_steps"], jnp.int32),
+        bwd_accepted=jnp.asarray(acc, jnp.int32),
+        bwd_rejected=jnp.asarray(rej, jnp.int32),
+        x0_error=jnp.zeros((), cost.dtype) if x0_error is None else jnp.where(jnp.isfinite(x0_error), x0_error, jnp.inf),
+    )

@@ -1,0 +1,211 @@
+"""Gradient methods for the per-scenario cost ``J_j(p)`` (paper, Section 2 and Remark 1).
+
+Each method is a small strategy object, chosen by name (:func:`get_method`):
+
+==================  ===========================================================
+``interpolating``   Algorithm 1: dense forward solve, backward solve of
+                    ``[lambda; mu]`` on the interpolated forward state (default).
+``quadrature``      dense backward solve of ``lambda`` alone, then ``dJ/dp`` as a
+                    separate adaptive quadrature of ``L_p + lambda^T F_p``.
+``backsolve``       Chen et al.'s adjoint, state re-integrated backwards; reports
+                    its reconstruction error of ``s(t_0)`` (``x0_error``).
+``direct``          discretise-then-optimise through the adaptive solver
+                    (diffrax ``RecursiveCheckpointAdjoint``); the reference.
+``euler``           fixed-step explicit Euler, backpropagation through the steps
+                    (the paper's ``discrete`` case), step ``dt``.
+==================  ===========================================================
+
+All return a :class:`ctpg.forward.ScenarioResult` (cost, gradient, status, step
+counts). Failed scenarios carry ``problem.failure_cost`` and a zero gradient.
+:func:`scenario_cost` wraps a method as a ``jax.custom_vjp`` function so that it
+composes with ``jax.grad``, ``jit`` and ``vmap``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import ClassVar
+
+import diffrax as dfx
+import jax
+import jax.numpy as jnp
+
+from ctpg.costate import backsolve_backward, costate_backward, gradient_quadrature, interpolating_backward
+from ctpg.forward import (
+    BACKWARD_FAILED,
+    OK,
+    ScenarioResult,
+    final_cost,
+    finalise,
+    solve_forward,
+    status_of,
+)
+from ctpg.problem import Problem
+
+Array = jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class GradientMethod:
+    """Base class: forward-only cost plus a method-specific cost-and-gradient."""
+
+    name: ClassVar[str] = ""
+
+    def _forward(self, problem: Problem, p: Array, x0: Array, r: Array, dense: bool = False) -> dfx.Solution:
+        return solve_forward(problem, p, x0, r, dense=dense)
+
+    def cost(self, problem: Problem, p: Array, x0: Array, r: Array) -> ScenarioResult:
+        """Forward solve only; ``grad`` is zero."""
+        fwd = self._forward(problem, p, x0, r)
+        return finalise(problem, final_cost(problem, fwd, r), jnp.zeros_like(p), status_of(fwd), fwd)
+
+    def value_and_grad(self, problem: Problem, p: Array, x0: Array, r: Array) -> ScenarioResult:
+        raise NotImplementedError
+
+    def _tolerances(self, problem: Problem, rtol: float | None, atol: float | None) -> tuple[float, float]:
+        return (problem.solver.rtol if rtol is None else rtol, problem.solver.atol if atol is None else atol)
+
+
+def _backward_start(problem: Problem, status: Array, dtype: jnp.dtype) -> Array:
+    """``t_f`` for a healthy forward solve; ``t_0`` (an empty backward solve) otherwise."""
+    t0, t1 = problem.t_span
+    return jnp.where(status == OK, jnp.asarray(t1, dtype), jnp.asarray(t0, dtype))
+
+
+@dataclasses.dataclass(frozen=True)
+class Interpolating(GradientMethod):
+    """Interpolating adjoint (paper, Algorithm 1). Backward tolerances default to the forward ones."""
+
+    name: ClassVar[str] = "interpolating"
+    rtol: float | None = None
+    atol: float | None = None
+
+    def value_and_grad(self, problem: Problem, p: Array, x0: Array, r: Array) -> ScenarioResult:
+        fwd = self._forward(problem, p, x0, r, dense=True)
+        J, status = final_cost(problem, fwd, r), status_of(fwd)
+        g, ok, stats = interpolating_backward(
+            problem, fwd, p, r, _backward_start(problem, status, p.dtype), *self._tolerances(problem, self.rtol, self.atol)
+        )
+        status = jnp.where((status == OK) & ~ok, BACKWARD_FAILED, status)
+        return finalise(problem, J, g, status, fwd, stats)
+
+
+@dataclasses.dataclass(frozen=True)
+class Quadrature(GradientMethod):
+    """Quadrature adjoint: dense costate solve, then the ``dJ/dp`` integral separately."""
+
+    name: ClassVar[str] = "quadrature"
+    rtol: float | None = None
+    atol: float | None = None
+
+    def value_and_grad(self, problem: Problem, p: Array, x0: Array, r: Array) -> ScenarioResult:
+        fwd = self._forward(problem, p, x0, r, dense=True)
+        J, status = final_cost(problem, fwd, r), status_of(fwd)
+        tol = self._tolerances(problem, self.rtol, self.atol)
+        t_start = _backward_start(problem, status, p.dtype)
+        bwd = costate_backward(problem, fwd, p, r, t_start, *tol)
+        g, ok_q, (acc_q, rej_q) = gradient_quadrature(problem, fwd, bwd, p, r, t_start, *tol)
+        ok = (bwd.result == dfx.RESULTS.successful) & ok_q
+        stats = (bwd.stats["num_accepted_steps"] + acc_q, bwd.stats["num_rejected_steps"] + rej_q)
+        status = jnp.where((status == OK) & ~ok, BACKWARD_FAILED, status)
+        return finalise(problem, J, g, status, fwd, stats)
+
+
+@dataclasses.dataclass(frozen=True)
+class Backsolve(GradientMethod):
+    """Backsolve adjoint (Chen et al. 2018): memory-light, unstable for stable loops.
+
+    ``x0_error`` in the result is ``||s_back(t_0) - s_0||_inf / max(1, ||s_0||_inf)``:
+    when it is large, the gradient is wrong.
+    """
+
+    name: ClassVar[str] = "backsolve"
+    rtol: float | None = None
+    atol: float | None = None
+
+    def value_and_grad(self, problem: Problem, p: Array, x0: Array, r: Array) -> ScenarioResult:
+        fwd = self._forward(problem, p, x0, r)
+        J, status = final_cost(problem, fwd, r), status_of(fwd)
+        s0 = problem.s0(x0, r)
+        g, s_back, ok, stats = backsolve_backward(
+            problem,
+            fwd.ys[-1][: problem.n_s],
+            p,
+            r,
+            _backward_start(problem, status, p.dtype),
+            *self._tolerances(problem, self.rtol, self.atol),
+        )
+        err = jnp.max(jnp.abs(s_back - s0)) / jnp.maximum(1.0, jnp.max(jnp.abs(s0)))
+        err = jnp.where(status == OK, err, jnp.zeros_like(err))
+        status = jnp.where((status == OK) & ~ok, BACKWARD_FAILED, status)
+        return finalise(problem, J, g, status, fwd, stats, x0_error=err)
+
+
+@dataclasses.dataclass(frozen=True)
+class Direct(GradientMethod):
+    """Discretise-then-optimise through the adaptive solver (reverse mode, checkpointed)."""
+
+    name: ClassVar[str] = "direct"
+
+    def _solve(self, problem: Problem, p: Array, x0: Array, r: Array) -> dfx.Solution:
+        return self._forward(problem, p, x0, r)
+
+    def value_and_grad(self, problem: Problem, p: Array, x0: Array, r: Array) -> ScenarioResult:
+        def J(p_: Array) -> tuple[Array, dfx.Solution]:
+            sol = self._solve(problem, p_, x0, r)
+            return final_cost(problem, sol, r), sol
+
+        (cost, fwd), g = jax.value_and_grad(J, has_aux=True)(p)
+        return finalise(problem, cost, g, status_of(fwd), fwd)
+
+
+@dataclasses.dataclass(frozen=True)
+class Euler(Direct):
+    """Fixed-step explicit Euler with backpropagation through the steps (paper, case ``discrete``)."""
+
+    name: ClassVar[str] = "euler"
+    dt: float = 1e-3
+
+    def __post_init__(self) -> None:
+        if not self.dt > 0:
+            raise ValueError(f"euler: dt must be positive, got {self.dt!r}")
+
+    def _forward(self, problem: Problem, p: Array, x0: Array, r: Array, dense: bool = False) -> dfx.Solution:
+        return solve_forward(problem, p, x0, r, solver="Euler", dt=self.dt)
+
+
+METHODS: dict[str, type[GradientMethod]] = {
+    cls.name: cls for cls in (Interpolating, Quadrature, Backsolve, Direct, Euler)
+}
+
+
+def get_method(name: str, **options: float) -> GradientMethod:
+    """A gradient method by name, e.g. ``get_method("euler", dt=1e-3)``."""
+    if name not in METHODS:
+        raise ValueError(f"unknown gradient method {name!r}; known: {', '.join(METHODS)}")
+    return METHODS[name](**options)
+
+
+def scenario_cost(problem: Problem, method: GradientMethod) -> Callable[[Array, Array, Array], Array]:
+    """``J_j(p, x0, r)`` as a ``jax.custom_vjp`` function whose VJP is ``method``'s gradient.
+
+    The primal runs the forward solve only; under differentiation the forward rule
+    runs the method's forward and backward passes and keeps ``dJ_j/dp`` as the
+    residual. ``x0`` and ``r`` get zero cotangents (they are data, not parameters).
+    """
+
+    @jax.custom_vjp
+    def J(p: Array, x0: Array, r: Array) -> Array:
+        return method.cost(problem, p, x0, r).cost
+
+    def fwd(p: Array, x0: Array, r: Array) -> tuple[Array, tuple[Array, Array, Array]]:
+        res = method.value_and_grad(problem, p, x0, r)
+        return res.cost, (res.grad, x0, r)
+
+    def bwd(resid: tuple[Array, Array, Array], ct: Array) -> tuple[Array, Array, Array]:
+        g, x0, r = resid
+        return ct * g, jnp.zeros_like(x0), jnp.zeros_like(r)
+
+    J.defvjp(fwd, bwd)
+    return J

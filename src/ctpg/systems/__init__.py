@@ -1,0 +1,1 @@
+"""Plants and example problems: linear (LQR), pendulum, and the paper's missile."""
