@@ -65,7 +65,9 @@ class PID:
 
     ``x_c' = e``, ``u = K_P e + K_I x_c - K_D y[rate_index]`` with ``e = r_0 - y[index]``
     (derivative on the measured rate, no derivative kick). The gains are scheduled
-    by the policy on ``schedule(t, y, r)`` (default: ``|e|`` and ``y``).
+    by the policy on ``schedule(t, y, r)`` (default: ``e`` and ``y``; a kink such as
+    ``|e|`` in the schedule is allowed but limits how closely continuous and
+    discrete gradients agree).
     """
 
     index: int = 0
@@ -83,7 +85,7 @@ class PID:
     def policy_inputs(self, t: Array, xc: Array, y: Array, r: Array) -> Array:
         if self.schedule is not None:
             return self.schedule(t, y, r)
-        return jnp.concatenate([jnp.abs(self._error(y, r))[None], y])
+        return jnp.concatenate([self._error(y, r)[None], y])
 
     def dynamics(self, t: Array, xc: Array, y: Array, r: Array, K: Array) -> Array:
         return self._error(y, r)[None]

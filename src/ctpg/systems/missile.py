@@ -1,0 +1,450 @@
+"""The paper's example: a three-loop autopilot for a tail-controlled missile (Section 4).
+
+This module is written to be read as a template for setting up your own plant. It
+builds, piece by piece, the :class:`ctpg.problem.Problem` of the paper's Section 4
+(see also ``spec/missile-example.md``, which pins down the details):
+
+1. :class:`MissileConstants` -- the model constants of the paper's Table 1.
+2. :class:`MissilePlant` -- the plant ``x' = f(t, x, u)``, ``y = h(t, x)``.
+3. :class:`ThreeLoopAutopilot` -- the controller *structure*: where the tunable
+   gains ``K = (K_A, K_I, K_R)`` enter the loop.
+4. :func:`make_policy` -- the neural network ``K = pi(|alpha|, M, h; p)``.
+5. :func:`running_cost` -- the running cost ``L``.
+6. :func:`scenario_grid` -- the training ensemble of initial states and commands.
+7. :func:`valid_region` -- where the state must stay (divergence detection).
+8. :func:`make_problem` -- everything together.
+
+Plant (longitudinal dynamics of a tail-controlled skid-to-turn airframe)
+------------------------------------------------------------------------
+State ``x = [h, V, alpha, q, theta, delta, delta_dot]`` (altitude m, speed m/s, angle
+of attack rad, pitch rate rad/s, pitch angle rad, fin deflection rad, fin rate rad/s),
+input ``u = [delta_c]`` (fin command, rad)::
+
+    rho = rho0 exp(-h/H)                 V_s = sqrt(gamma_a R_a (T0 - lambda h))
+    M   = V / V_s                        Q   = rho V^2 / 2          gamma = theta - alpha
+    C_A = a_a
+    C_N = a_n alpha^3 + b_n alpha|alpha| + c_n (2 - M/3) alpha + d_n delta
+    C_M = a_m alpha^3 + b_m alpha|alpha| + c_m (-7 + 8M/3) alpha + d_m delta
+
+    dh/dt         = V sin(gamma)
+    dV/dt         = QS/m (C_N sin(alpha) + C_A cos(alpha)) - g sin(gamma)
+    dalpha/dt     = QS/(mV) (C_N cos(alpha) - C_A sin(alpha)) + g/V cos(gamma) + q
+    dq/dt         = QSd/I_yy C_M
+    dtheta/dt     = q
+    ddelta/dt     = delta_dot
+    ddelta_dot/dt = -omega_a^2 (delta - delta_c) - 2 zeta_a omega_a delta_dot
+
+Normal specific force, positive nose-down (a positive ``a_z`` needs ``alpha < 0``)::
+
+    a_z = QS/m (C_N cos(alpha) - C_A sin(alpha))
+
+which is algebraically the paper's ``a_z = -V dgamma/dt - g cos(gamma)``, but needs no
+derivative of the state.
+
+Output ``y = [a_z, q, V, gamma, |alpha|, M, h]`` (indices :data:`Y_AZ` ... :data:`Y_H`):
+everything the autopilot and the policy need.
+
+Controller: the Raytheon three-loop autopilot with a reference model
+-------------------------------------------------------------------
+Controller state ``x_c = [x_int, a_z_ref]`` (both start at 0), reference
+``r = [a_z_cmd]`` (constant per scenario)::
+
+    dx_int/dt   = K_A (a_z_cmd - a_z) + q + (a_z_cmd + g cos(gamma)) / V
+    da_z_ref/dt = (a_z_cmd - a_z_ref) / 0.2          (a_z_ref = a_z_cmd (1 - e^{-5t}))
+    delta_c     = K_I x_int + K_R q
+
+Policy (gain scheduling network)
+--------------------------------
+``(K_A, K_I, K_R) = K_lb + (K_ub - K_lb) sigmoid(MLP(|alpha|/(pi/6), M/4, h/11000))``
+with ``MLP: 3 -> 10 (tanh) -> 10 (tanh) -> 3 (linear)``: 183 parameters, Glorot-uniform
+weights and zero biases. Case ``unscaled`` drops the sigmoid scaling layer.
+
+Cost
+----
+::
+
+    L = 100 ((a_z - a_z_ref)/(1 + |a_z_cmd|))^2 + 0.01 (delta_c/(5 pi/36))^2 + 0.1 (delta_dot/1.5)^2
+    phi = 0,    R(p) = 1e-4 ||p||_2^2,    t in [0, 3] s.
+
+Numbers measured on this problem (float64, Tsit5, rtol 1e-3, atol 1e-6; base case,
+Glorot init, seed 0, all 108 scenarios)
+------------------------------------------------------------------------------------
+See :data:`FAILURE_COST` and :data:`MAX_STEPS` for the measured cost range and step
+counts behind the chosen defaults.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from typing import ClassVar, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ctpg.policies import MLP, Bounded, Normalised
+from ctpg.problem import Cost, L2Regulariser, Problem, SolverSettings, StateBounds
+from ctpg.scenarios import Scenarios
+
+Array = jax.Array
+
+# ---------------------------------------------------------------- state layouts
+#: Plant state ``x`` indices.
+X_H, X_V, X_ALPHA, X_Q, X_THETA, X_DELTA, X_DELTA_DOT = range(7)
+X_NAMES = ("h", "V", "alpha", "q", "theta", "delta", "delta_dot")
+
+#: Plant output ``y`` indices: ``y = [a_z, q, V, gamma, |alpha|, M, h]``.
+Y_AZ, Y_Q, Y_V, Y_GAMMA, Y_ABS_ALPHA, Y_MACH, Y_H = range(7)
+Y_NAMES = ("a_z", "q", "V", "gamma", "abs_alpha", "M", "h")
+
+#: Controller state ``x_c`` indices: ``x_c = [x_int, a_z_ref]``.
+XC_INT, XC_AZ_REF = range(2)
+XC_NAMES = ("x_int", "a_z_ref")
+
+#: Reference ``r`` indices: ``r = [a_z_cmd]``.
+R_AZ_CMD = 0
+
+#: Gain indices: ``K = [K_A, K_I, K_R]``.
+K_A, K_I, K_R = range(3)
+GAIN_NAMES = ("K_A", "K_I", "K_R")
+
+# ------------------------------------------------------------- problem settings
+T_SPAN = (0.0, 3.0)
+#: Characteristic maxima ``(alpha_max, M_max, h_max)`` normalising the policy inputs.
+INPUT_SCALE = (math.pi / 6, 4.0, 11000.0)
+#: Gain bounds of the scaling layer for ``(K_A, K_I, K_R)``.
+K_LB = (1e-3, 1e-3, 1e-3)
+K_UB = (4.0, 0.2, 2.0)
+#: Network widths: three affine layers 3 -> 10 (tanh) -> 10 (tanh) -> 3 (linear).
+WIDTHS = (3, 10, 10, 3)
+#: Time constant of the first-order reference model, s.
+TAU_REF = 0.2
+REG_WEIGHT = 1e-4
+
+#: Bound on the adaptive steps of every solve (forward and backward).
+#: Measured at Glorot init, seed 0 (base case, rtol 1e-3, atol 1e-6, float64): forward
+#: 111-127 accepted steps and 0-5 rejected per scenario, the interpolating adjoint's
+#: backward solve 88-108 accepted steps. The step size is limited by the stability of
+#: the explicit solver on the actuator mode (omega_a = 150 rad/s), so a stable loop needs
+#: roughly 100-200 steps over 3 s whatever the gains; 2000 leaves an order of magnitude
+#: of headroom (a solve hitting it is reported as failed) and still bounds the cost of a
+#: stiff, runaway scenario.
+MAX_STEPS = 2000
+
+#: Penalty a failed (diverged, aborted) scenario contributes to the ensemble mean.
+#: A healthy scenario's cost is bounded by roughly 100 * 3 s * (worst relative tracking
+#: error)^2 plus the actuator terms. Measured: at Glorot init (seed 0) the 108 healthy
+#: scenario costs lie in [10.2, 64.7] (mean 29.6); a stable but slow fixed-gain loop
+#: (K = 0.5, 0.02, 0.3) gives up to ~230; a loop that does not track at all (|a_z| stays
+#: 0) costs ~ 100 * 3 * (a_z_cmd / (1 + |a_z_cmd|))^2 <= 300 plus a few units. 1000 is
+#: therefore above any non-divergent response over the 3 s horizon, so a diverging
+#: scenario can never look better than a poor healthy one, and finite so the ensemble
+#: mean stays usable (it is the same order as the authors' penalty idea).
+FAILURE_COST = 1000.0
+
+
+# ------------------------------------------------------------------- constants
+@dataclasses.dataclass(frozen=True)
+class MissileConstants:
+    """Model constants of the paper's Table 1 (from Mracek & Ridgely 1997). SI units."""
+
+    a_a: float = -0.3
+    a_n: float = 19.373
+    b_n: float = -31.023
+    c_n: float = -9.717
+    d_n: float = -1.948
+    a_m: float = 40.44
+    b_m: float = -64.015
+    c_m: float = 2.922
+    d_m: float = -11.803
+    m: float = 204.02  #: mass, kg
+    I_yy: float = 247.439  #: pitch moment of inertia, kg m^2
+    S: float = 0.0409  #: reference area, m^2
+    d: float = 0.2286  #: reference length (diameter), m
+    omega_a: float = 150.0  #: actuator natural frequency, rad/s
+    zeta_a: float = 0.7  #: actuator damping ratio
+    rho0: float = 1.225  #: sea-level air density, kg/m^3
+    H: float = 8435.0  #: density scale height, m
+    gamma_a: float = 1.4  #: ratio of specific heats of air
+    R_a: float = 286.0  #: gas constant of air, m^2/s^2/K
+    T0: float = 288.15  #: sea-level temperature, K
+    lam: float = 0.0065  #: temperature lapse rate, K/m (the paper's lambda)
+    g: float = 9.8  #: gravity, m/s^2
+
+
+class Aero(NamedTuple):
+    """Atmosphere and aerodynamics at one state (see :meth:`MissilePlant.aero`)."""
+
+    rho: Array  #: air density
+    V_s: Array  #: speed of sound
+    M: Array  #: Mach number
+    Q: Array  #: dynamic pressure
+    gamma: Array  #: flight-path angle
+    C_A: Array  #: axial force coefficient
+    C_N: Array  #: normal force coefficient
+    C_M: Array  #: pitching moment coefficient
+    a_z: Array  #: normal specific force, positive nose-down
+
+
+# ----------------------------------------------------------------------- plant
+@dataclasses.dataclass(frozen=True)
+class MissilePlant:
+    """The airframe with a second-order fin actuator; see the module docstring.
+
+    Implements :class:`ctpg.problem.Plant`: ``n_x = 7`` states
+    ``[h, V, alpha, q, theta, delta, delta_dot]``, ``n_u = 1`` input ``[delta_c]``.
+    All arithmetic is ``jax.numpy`` on the state's dtype (float32 or float64).
+    """
+
+    constants: MissileConstants = MissileConstants()
+    n_x: ClassVar[int] = 7
+    n_u: ClassVar[int] = 1
+
+    def aero(self, x: Array) -> Aero:
+        """Atmosphere (``rho``, ``V_s``, ``M``, ``Q``), ``gamma``, coefficients and ``a_z``."""
+        c = self.constants
+        h, V, alpha, _, theta, delta = x[X_H], x[X_V], x[X_ALPHA], x[X_Q], x[X_THETA], x[X_DELTA]
+        rho = c.rho0 * jnp.exp(-h / c.H)
+        V_s = jnp.sqrt(c.gamma_a * c.R_a * (c.T0 - c.lam * h))
+        M = V / V_s
+        Q = 0.5 * rho * V**2
+        gamma = theta - alpha
+        C_A = jnp.full_like(alpha, c.a_a)
+        a_abs = alpha * jnp.abs(alpha)
+        C_N = c.a_n * alpha**3 + c.b_n * a_abs + c.c_n * (2.0 - M / 3.0) * alpha + c.d_n * delta
+        C_M = c.a_m * alpha**3 + c.b_m * a_abs + c.c_m * (-7.0 + 8.0 * M / 3.0) * alpha + c.d_m * delta
+        a_z = Q * c.S / c.m * (C_N * jnp.cos(alpha) - C_A * jnp.sin(alpha))
+        return Aero(rho, V_s, M, Q, gamma, C_A, C_N, C_M, a_z)
+
+    def dynamics(self, t: Array, x: Array, u: Array) -> Array:
+        """``x' = f(t, x, u)``, the equations of the module docstring; ``u = [delta_c]``."""
+        c = self.constants
+        V, alpha, q, delta, delta_dot = x[X_V], x[X_ALPHA], x[X_Q], x[X_DELTA], x[X_DELTA_DOT]
+        delta_c = u[0]
+        a = self.aero(x)
+        QS_m = a.Q * c.S / c.m
+        dh = V * jnp.sin(a.gamma)
+        dV = QS_m * (a.C_N * jnp.sin(alpha) + a.C_A * jnp.cos(alpha)) - c.g * jnp.sin(a.gamma)
+        # QS/(mV) (C_N cos(alpha) - C_A sin(alpha)) is a_z / V.
+        dalpha = a.a_z / V + c.g / V * jnp.cos(a.gamma) + q
+        dq = a.Q * c.S * c.d / c.I_yy * a.C_M
+        dtheta = q
+        ddelta = delta_dot
+        ddelta_dot = -(c.omega_a**2) * (delta - delta_c) - 2.0 * c.zeta_a * c.omega_a * delta_dot
+        return jnp.stack([dh, dV, dalpha, dq, dtheta, ddelta, ddelta_dot]).astype(x.dtype)
+
+    def output(self, t: Array, x: Array) -> Array:
+        """``y = [a_z, q, V, gamma, |alpha|, M, h]`` (see :data:`Y_AZ` ...)."""
+        a = self.aero(x)
+        return jnp.stack([a.a_z, x[X_Q], x[X_V], a.gamma, jnp.abs(x[X_ALPHA]), a.M, x[X_H]]).astype(x.dtype)
+
+
+# ------------------------------------------------------------------- structure
+@dataclasses.dataclass(frozen=True)
+class ThreeLoopAutopilot:
+    """The three-loop autopilot plus the reference model; implements :class:`ctpg.problem.Structure`.
+
+    ``x_c = [x_int, a_z_ref]`` starting at 0, ``r = [a_z_cmd]``,
+    ``K = [K_A, K_I, K_R]`` from the policy, which sees ``[|alpha|, M, h]``
+    (raw: the normalisation is the policy's :class:`ctpg.policies.Normalised` layer)::
+
+        dx_int/dt   = K_A (a_z_cmd - a_z) + q + (a_z_cmd + g cos(gamma)) / V
+        da_z_ref/dt = (a_z_cmd - a_z_ref) / tau_ref
+        delta_c     = K_I x_int + K_R q
+    """
+
+    g: float = MissileConstants.g
+    tau_ref: float = TAU_REF
+    n_xc: ClassVar[int] = 2
+    n_gains: ClassVar[int] = 3
+
+    def xc0(self, r: Array) -> Array:
+        return jnp.zeros((2,), r.dtype)
+
+    def policy_inputs(self, t: Array, xc: Array, y: Array, r: Array) -> Array:
+        return jnp.stack([y[Y_ABS_ALPHA], y[Y_MACH], y[Y_H]])
+
+    def dynamics(self, t: Array, xc: Array, y: Array, r: Array, K: Array) -> Array:
+        a_z_cmd = r[R_AZ_CMD]
+        a_z, q, V, gamma = y[Y_AZ], y[Y_Q], y[Y_V], y[Y_GAMMA]
+        dx_int = K[K_A] * (a_z_cmd - a_z) + q + (a_z_cmd + self.g * jnp.cos(gamma)) / V
+        da_z_ref = (a_z_cmd - xc[XC_AZ_REF]) / self.tau_ref
+        return jnp.stack([dx_int, da_z_ref]).astype(y.dtype)
+
+    def control(self, t: Array, xc: Array, y: Array, r: Array, K: Array) -> Array:
+        delta_c = K[K_I] * xc[XC_INT] + K[K_R] * y[Y_Q]
+        return jnp.reshape(delta_c, (1,)).astype(y.dtype)
+
+
+def reference_model_az(t: Array | float, a_z_cmd: float, tau_ref: float = TAU_REF) -> Array:
+    """Closed form of the reference model from ``a_z_ref(0) = 0``: ``a_z_cmd (1 - exp(-t/tau))``."""
+    return a_z_cmd * (1.0 - jnp.exp(-jnp.asarray(t) / tau_ref))
+
+
+# ------------------------------------------------------------------------ cost
+def running_cost(t: Array, x: Array, xc: Array, y: Array, u: Array, r: Array) -> Array:
+    """``L = 100 ((a_z - a_z_ref)/(1+|a_z_cmd|))^2 + 0.01 (delta_c/(5 pi/36))^2 + 0.1 (delta_dot/1.5)^2``.
+
+    The tracking error is normalised by the command so that every command
+    contributes comparably to the ensemble mean (the 1 admits ``a_z_cmd = 0``).
+    """
+    a_z_cmd = r[R_AZ_CMD]
+    e = (y[Y_AZ] - xc[XC_AZ_REF]) / (1.0 + jnp.abs(a_z_cmd))
+    delta_c = u[0]
+    delta_dot = x[X_DELTA_DOT]
+    return 100.0 * e**2 + 0.01 * (delta_c / (5 * math.pi / 36)) ** 2 + 0.1 * (delta_dot / 1.5) ** 2
+
+
+# ---------------------------------------------------------------------- policy
+CASES = ("base", "unscaled", "discrete")
+
+
+def _check_case(case: str) -> None:
+    if case not in CASES:
+        raise ValueError(f"unknown missile case {case!r}; known: {', '.join(CASES)}")
+
+
+def make_policy(
+    case: str = "base",
+    seed: int = 0,
+    init: str = "glorot",
+    dtype: jnp.dtype | None = None,
+    widths: Sequence[int] = WIDTHS,
+    k_lb: Sequence[float] = K_LB,
+    k_ub: Sequence[float] = K_UB,
+    input_scale: Sequence[float] = INPUT_SCALE,
+) -> eqx.Module:
+    """The gain-scheduling network ``K = pi([|alpha|, M, h]; p)``.
+
+    ``base`` / ``discrete``: ``Normalised(Bounded(MLP(widths), k_lb, k_ub), input_scale)``,
+    i.e. ``K = K_lb + (K_ub - K_lb) sigmoid(MLP(x / input_scale))``.
+    ``unscaled``: ``Normalised(MLP(widths), input_scale)``, the linear output is ``K``.
+    With the default widths both have 183 parameters (flat layout: layer by layer,
+    ``W`` row-major then ``b``; see :func:`ctpg.policies.flat_layout`).
+    """
+    _check_case(case)
+    activations = ("tanh",) * (len(widths) - 2) + ("linear",)  # ("tanh", "tanh", "linear")
+    net = MLP(widths, activations, seed=seed, init=init, dtype=dtype)
+    inner = net if case == "unscaled" else Bounded(net, k_lb, k_ub)
+    return Normalised(inner, input_scale)
+
+
+class FixedGains(eqx.Module):
+    """A constant policy: ``K = gains`` whatever the inputs (the classical fixed-gain autopilot).
+
+    ``gains`` is the module's only parameter, so the same :class:`Problem` machinery
+    (simulation, cost, even gradients with respect to the three gains) applies.
+    """
+
+    gains: Array
+
+    def __call__(self, x: Array) -> Array:
+        return self.gains.astype(x.dtype)
+
+
+def fixed_gain_policy(KA: float, KI: float, KR: float, dtype: jnp.dtype | None = None) -> FixedGains:
+    """:class:`FixedGains` with ``K = (K_A, K_I, K_R)``."""
+    dtype = dtype or jnp.zeros(()).dtype
+    return FixedGains(jnp.asarray([KA, KI, KR], dtype))
+
+
+# ------------------------------------------------------------------- scenarios
+H0 = (5000.0, 6000.0, 7000.0, 8000.0)
+V0 = (700.0, 800.0, 900.0)
+AZ_CMD = tuple(float(a) for a in range(-100, 101, 25))
+
+
+def initial_state(h0: float, V0: float) -> list[float]:
+    """``x0 = [h0, V0, 0, 0, 0, 0, 0]`` (not a trim condition: ``a_z(0) = 0``)."""
+    return [float(h0), float(V0), 0.0, 0.0, 0.0, 0.0, 0.0]
+
+
+def scenario_grid(
+    h0: Sequence[float] = H0, V0: Sequence[float] = V0, az_cmd: Sequence[float] = AZ_CMD
+) -> Scenarios:
+    """Full grid over ``h0`` (outermost), ``V0``, ``az_cmd`` (innermost): 4 x 3 x 9 = 108 by default.
+
+    Scenario ``j`` has ``x0 = [h0, V0, 0, 0, 0, 0, 0]`` and ``r = [az_cmd]``; the
+    labels ``h0``, ``V0``, ``az_cmd`` record the grid point.
+    """
+    return Scenarios.grid(
+        {"h0": tuple(h0), "V0": tuple(V0), "az_cmd": tuple(az_cmd)},
+        lambda pt: (initial_state(pt["h0"], pt["V0"]), [pt["az_cmd"]]),
+    )
+
+
+# --------------------------------------------------------------- valid region
+#: Bounds of :func:`valid_region`, per plant state (lower, upper).
+VALID_BOUNDS = {
+    "h": (-1e4, 5e4),  # m: healthy flight changes h by < 100 m in 3 s
+    "V": (10.0, 5000.0),  # m/s: healthy V stays in ~[650, 900]; V -> 0 divides by zero
+    "alpha": (-math.pi / 2, math.pi / 2),  # rad: healthy |alpha| < ~0.25; beyond 90 deg the model is void
+    "q": (-50.0, 50.0),  # rad/s: healthy |q| < ~3
+    "theta": (-10.0, 10.0),  # rad: healthy |theta| < ~0.5
+    "delta": (-2.0, 2.0),  # rad: healthy |delta| < ~0.3
+    "delta_dot": (-1e4, 1e4),  # rad/s: healthy |delta_dot| < ~15
+}
+
+
+def valid_region() -> StateBounds:
+    """Where the plant state must stay; a scenario leaving it is stopped and penalised.
+
+    The box (:data:`VALID_BOUNDS`) is an order of magnitude or more wider than any
+    healthy flight over 3 s (checked at Glorot init and with fixed stabilising gains),
+    so it never triggers on a healthy response, yet it stops a diverging scenario
+    long before its state overflows or the solver grinds through ``max_steps``:
+    ``|alpha| > 90 deg`` (the aerodynamic model is meaningless), tumbling
+    (``|q| > 50 rad/s``, ``|theta| > 10 rad``), a fin beyond 2 rad, a speed near zero
+    (division by ``V``) or an altitude outside the atmosphere model's range.
+    """
+    lo = tuple(VALID_BOUNDS[n][0] for n in X_NAMES)
+    hi = tuple(VALID_BOUNDS[n][1] for n in X_NAMES)
+    return StateBounds(lo, hi)
+
+
+# --------------------------------------------------------------------- problem
+def make_problem(
+    case: str = "base",
+    seed: int = 0,
+    init: str = "glorot",
+    dtype: jnp.dtype | None = None,
+    scenarios: Scenarios | None = None,
+    rtol: float = 1e-3,
+    atol: float = 1e-6,
+    max_steps: int = MAX_STEPS,
+    failure_cost: float = FAILURE_COST,
+    policy: eqx.Module | None = None,
+    constants: MissileConstants = MissileConstants(),
+) -> Problem:
+    """The paper's missile autopilot problem (Table 2).
+
+    ``case``: ``"base"`` (bounded network), ``"unscaled"`` (no scaling layer) or
+    ``"discrete"`` (same problem as ``base``; the fixed-step Euler gradient,
+    :class:`ctpg.gradients.Euler`, is chosen separately). ``scenarios`` defaults to
+    :func:`scenario_grid`; ``policy`` overrides the network (e.g.
+    :func:`fixed_gain_policy`). Solver: Tsit5 on ``[0, 3]`` s, saved every 0.01 s.
+    """
+    _check_case(case)
+    if policy is None:
+        policy = make_policy(case, seed=seed, init=init, dtype=dtype)
+    return Problem(
+        plant=MissilePlant(constants),
+        structure=ThreeLoopAutopilot(g=constants.g),
+        policy=policy,
+        cost=Cost(running_cost, None, L2Regulariser(REG_WEIGHT)),
+        scenarios=scenario_grid() if scenarios is None else scenarios,
+        t_span=T_SPAN,
+        solver=SolverSettings(solver="Tsit5", rtol=rtol, atol=atol, save_dt=0.01, max_steps=max_steps),
+        valid=valid_region(),
+        failure_cost=failure_cost,
+    )
+
+
+def save_times(problem: Problem) -> np.ndarray:
+    """The saved time grid ``t_0, t_0 + save_dt, ..., t_f`` (301 points for the paper's setup)."""
+    t0, t1 = problem.t_span
+    n = int(round((t1 - t0) / problem.solver.save_dt)) + 1
+    return np.linspace(t0, t1, n)

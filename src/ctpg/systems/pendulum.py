@@ -1,0 +1,84 @@
+"""Damped pendulum with an NN-scheduled PID law: a small nonlinear closed loop.
+
+Plant ``theta'' = -(g/l) sin(theta) - b theta' + u / (m l^2)``, state
+``x = [theta, omega]``, output ``y = x``. Controller :class:`ctpg.structures.PID`
+tracking ``r = [theta_ref]`` with gains ``(K_P, K_I, K_D)`` from a bounded MLP
+scheduled on ``(e, theta, omega)``. Cost ``L = (theta - theta_ref)^2 + w_u u^2``,
+terminal ``phi = w_f (theta - theta_ref)^2 + w_f omega^2``, regulariser
+``1e-3 ||p||^2``. Used by the tests as the nonlinear ensemble with known structure.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ctpg.policies import MLP, Bounded
+from ctpg.problem import Cost, L2Regulariser, Problem, SolverSettings, StateBounds
+from ctpg.scenarios import Scenarios
+from ctpg.structures import PID
+
+Array = jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class Pendulum:
+    g: float = 9.81
+    length: float = 1.0
+    mass: float = 1.0
+    damping: float = 0.1
+    n_x: int = 2
+    n_u: int = 1
+
+    def dynamics(self, t: Array, x: Array, u: Array) -> Array:
+        theta, omega = x
+        domega = -(self.g / self.length) * jnp.sin(theta) - self.damping * omega + u[0] / (self.mass * self.length**2)
+        return jnp.stack([omega, domega])
+
+    def output(self, t: Array, x: Array) -> Array:
+        return x
+
+
+def pendulum_problem(
+    theta0=(-0.5, 0.0, 0.5),
+    theta_ref=(0.3, 1.0),
+    *,
+    T: float = 2.0,
+    seed: int = 0,
+    hidden: int = 4,
+    k_lb=(0.5, 0.0, 0.1),
+    k_ub=(20.0, 5.0, 5.0),
+    w_u: float = 1e-3,
+    w_f: float = 1.0,
+    reg: float = 1e-3,
+    rtol: float = 1e-8,
+    atol: float = 1e-10,
+    failure_cost: float = 1e3,
+) -> Problem:
+    """Grid ensemble over ``theta0`` (outer) and ``theta_ref`` (inner)."""
+
+    def running(t, x, xc, y, u, r):
+        return (x[0] - r[0]) ** 2 + w_u * u[0] ** 2
+
+    def terminal(x, xc, r):
+        return w_f * ((x[0] - r[0]) ** 2 + x[1] ** 2)
+
+    policy = Bounded(MLP([3, hidden, 3], ["tanh", "linear"], seed=seed), k_lb, k_ub)
+    scen = Scenarios.grid(
+        {"theta0": list(theta0), "theta_ref": list(theta_ref)},
+        lambda pt: ([pt["theta0"], 0.0], [pt["theta_ref"]]),
+    )
+    return Problem(
+        plant=Pendulum(),
+        structure=PID(index=0, rate_index=1),
+        policy=policy,
+        cost=Cost(running, terminal, L2Regulariser(reg)),
+        scenarios=scen,
+        t_span=(0.0, T),
+        solver=SolverSettings(rtol=rtol, atol=atol),
+        valid=StateBounds((-10.0, -100.0), (10.0, 100.0)),
+        failure_cost=failure_cost,
+    )

@@ -1,0 +1,352 @@
+"""Policy optimisation (paper, Algorithm 2): Adam, then BFGS, on the ensemble cost.
+
+:func:`optimise` drives a list of phases (:class:`Adam`, :class:`BFGS`, either may
+be left out) with an ``evaluate(p) -> Evaluation`` function (the jitted ensemble
+cost and gradient, see :func:`ensemble_evaluator`). Every iteration is recorded
+(:class:`Record`) and shown to an optional callback; the whole optimiser state is
+an explicit, picklable :class:`TrainState`, so a run can be checkpointed at any
+iteration boundary and resumed with an identical history.
+
+- Adam uses ``optax.adam``. A step whose cost is non-finite, or that makes more
+  scenarios fail than the current iterate, is backtracked (the step is halved, at
+  most ``max_backtracks`` times); if failures remain the step is taken and the
+  record shows the count, never silently.
+- BFGS uses SciPy's strong-Wolfe line search (``scipy.optimize.line_search``,
+  MINPACK-style zoom) with the standard inverse-Hessian update
+  ``H+ = (I - rho s y^T) H (I - rho y s^T) + rho s s^T``, ``rho = 1 / y^T s``,
+  starting from ``H_0 = (step_norm / ||g_0||_inf) I`` so the first step has the
+  paper's "initial step norm" (spec: 1e-4). The update is written out here (not
+  SciPy's ``minimize``) because ``minimize`` hides ``H`` between iterations,
+  which makes checkpoint/resume impossible. Trial points with more failed
+  scenarios than the current iterate are rejected by the line search. It stops on
+  ``||g||_inf <= gtol``, on cost stagnation (relative decrease below ``ftol`` for
+  ``patience`` consecutive iterations), on a failed line search, or at the cap.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import scipy.optimize as sopt
+
+from ctpg.ensemble import Ensemble
+
+
+@dataclasses.dataclass(frozen=True)
+class Evaluation:
+    """Ensemble cost and gradient at one parameter vector, on the host."""
+
+    J: float
+    grad: np.ndarray
+    n_failed: int = 0
+    fwd_steps: int = 0
+    bwd_steps: int = 0
+
+    @property
+    def grad_norm(self) -> float:
+        return float(np.linalg.norm(self.grad))
+
+
+def ensemble_evaluator(ensemble: Ensemble) -> Callable[[np.ndarray], Evaluation]:
+    """``evaluate(p)`` for :func:`optimise` from a jitted :class:`ctpg.ensemble.Ensemble`."""
+
+    def evaluate(p: np.ndarray) -> Evaluation:
+        res = ensemble(p)
+        ps = res.per_scenario
+        return Evaluation(
+            J=float(res.J),
+            grad=np.asarray(res.grad, dtype=float),
+            n_failed=res.n_failed,
+            fwd_steps=int(np.sum(ps.fwd_accepted) + np.sum(ps.fwd_rejected)),
+            bwd_steps=int(np.sum(ps.bwd_accepted) + np.sum(ps.bwd_rejected)),
+        )
+
+    return evaluate
+
+
+@dataclasses.dataclass(frozen=True)
+class Adam:
+    """Phase 1 (paper, Table 2): Adam with learning rate 0.01, betas (0.9, 0.999)."""
+
+    learning_rate: float = 0.01
+    b1: float = 0.9
+    b2: float = 0.999
+    eps: float = 1e-8
+    iterations: int = 1000
+    max_backtracks: int = 3
+    name: str = "adam"
+
+    def __post_init__(self) -> None:
+        if not self.learning_rate > 0:
+            raise ValueError(f"adam.learning_rate must be positive, got {self.learning_rate}")
+        if not (0 <= self.b1 < 1 and 0 <= self.b2 < 1):
+            raise ValueError(f"adam betas must lie in [0, 1), got ({self.b1}, {self.b2})")
+        if self.iterations < 0:
+            raise ValueError(f"adam.iterations must be >= 0, got {self.iterations}")
+
+
+@dataclasses.dataclass(frozen=True)
+class BFGS:
+    """Phase 2 (paper, Table 2): BFGS with initial step norm 1e-4, Wolfe line search."""
+
+    iterations: int = 1000
+    initial_step_norm: float = 1e-4
+    gtol: float = 1e-6
+    ftol: float = 1e-10
+    patience: int = 10
+    c1: float = 1e-4
+    c2: float = 0.9
+    name: str = "bfgs"
+
+    def __post_init__(self) -> None:
+        if not self.initial_step_norm > 0:
+            raise ValueError(f"bfgs.initial_step_norm must be positive, got {self.initial_step_norm}")
+        if self.iterations < 0:
+            raise ValueError(f"bfgs.iterations must be >= 0, got {self.iterations}")
+        if not 0 < self.c1 < self.c2 < 1:
+            raise ValueError(f"bfgs needs 0 < c1 < c2 < 1, got c1={self.c1}, c2={self.c2}")
+
+
+Phase = Adam | BFGS
+
+
+@dataclasses.dataclass(frozen=True)
+class Record:
+    """One history entry: the iterate reached at ``iteration`` and how it was reached."""
+
+    iteration: int
+    phase: str
+    J: float
+    grad_norm: float
+    n_failed: int
+    wall_s: float
+    iter_s: float
+    evals: int
+    fwd_steps: int
+    bwd_steps: int
+
+
+@dataclasses.dataclass
+class TrainState:
+    """Everything needed to continue an optimisation exactly (picklable)."""
+
+    p: np.ndarray
+    ev: Evaluation | None = None
+    phase_index: int = 0
+    phase_iteration: int = 0
+    phase_state: dict[str, Any] | None = None
+    iteration: int = 0
+    history: list[Record] = dataclasses.field(default_factory=list)
+    best_p: np.ndarray | None = None
+    best_J: float = float("inf")
+    best_failed: int = 1 << 30
+    elapsed_s: float = 0.0
+    stop_reasons: list[str] = dataclasses.field(default_factory=list)
+    done: bool = False
+
+
+@dataclasses.dataclass
+class TrainResult:
+    p_final: np.ndarray
+    p_best: np.ndarray
+    J_final: float
+    J_best: float
+    history: list[Record]
+    stop_reasons: list[str]
+    interrupted: bool
+    state: TrainState
+
+
+Callback = Callable[[Record, TrainState], bool | None]
+
+
+class _Driver:
+    """Shared bookkeeping: timing, records, best iterate, callback."""
+
+    def __init__(self, evaluate: Callable[[np.ndarray], Evaluation], state: TrainState, callback: Callback | None):
+        self._evaluate = evaluate
+        self.state = state
+        self.callback = callback
+        self.evals = 0
+        self._t_start = time.perf_counter() - state.elapsed_s
+        self._t_iter = time.perf_counter()
+
+    def evaluate(self, p: np.ndarray) -> Evaluation:
+        self.evals += 1
+        ev = self._evaluate(np.asarray(p, dtype=float))
+        if not np.isfinite(ev.J) or not np.all(np.isfinite(ev.grad)):
+            # The library never returns these; guard user-supplied evaluators.
+            ev = dataclasses.replace(ev, J=float("inf"), grad=np.zeros_like(ev.grad))
+        return ev
+
+    def record(self, phase: str, p: np.ndarray, ev: Evaluation, phase_state: dict[str, Any] | None = None) -> bool:
+        """Commit iterate ``p`` with its phase state; True when the callback asks to stop."""
+        st = self.state
+        if phase_state is not None:
+            st.phase_state = phase_state
+            st.phase_iteration += 1
+        st.p, st.ev = np.array(p, dtype=float), ev
+        now = time.perf_counter()
+        st.elapsed_s = now - self._t_start
+        rec = Record(
+            iteration=st.iteration,
+            phase=phase,
+            J=ev.J,
+            grad_norm=ev.grad_norm,
+            n_failed=ev.n_failed,
+            wall_s=st.elapsed_s,
+            iter_s=now - self._t_iter,
+            evals=self.evals,
+            fwd_steps=ev.fwd_steps,
+            bwd_steps=ev.bwd_steps,
+        )
+        self._t_iter, self.evals = now, 0
+        st.history.append(rec)
+        st.iteration += 1
+        if (ev.n_failed, ev.J) < (st.best_failed, st.best_J):
+            st.best_p, st.best_J, st.best_failed = st.p.copy(), ev.J, ev.n_failed
+        return bool(self.callback(rec, st)) if self.callback is not None else False
+
+
+def _adam(phase: Adam, drv: _Driver) -> str:
+    st = drv.state
+    opt = optax.adam(phase.learning_rate, b1=phase.b1, b2=phase.b2, eps=phase.eps)
+    if st.phase_state is None:
+        st.phase_state = {"opt_state": jax.tree_util.tree_map(np.asarray, opt.init(jnp.asarray(st.p)))}
+    while st.phase_iteration < phase.iterations:
+        p, ev = st.p, st.ev
+        updates, opt_state = opt.update(jnp.asarray(ev.grad), st.phase_state["opt_state"], jnp.asarray(p))
+        step = np.asarray(updates, dtype=float)
+        p_new = p + step
+        ev_new = drv.evaluate(p_new)
+        for _ in range(phase.max_backtracks):
+            if np.isfinite(ev_new.J) and ev_new.n_failed <= ev.n_failed:
+                break
+            step = 0.5 * step
+            p_new = p + step
+            ev_new = drv.evaluate(p_new)
+        new_state = {"opt_state": jax.tree_util.tree_map(np.asarray, opt_state)}
+        if drv.record(phase.name, p_new, ev_new, new_state):
+            return "stopped by callback"
+    return "iteration cap"
+
+
+def _bfgs(phase: BFGS, drv: _Driver) -> str:
+    st = drv.state
+    n = st.p.size
+    if st.phase_state is None:
+        g0 = np.max(np.abs(st.ev.grad))
+        scale = phase.initial_step_norm / g0 if g0 > 0 else phase.initial_step_norm
+        st.phase_state = {"H": scale * np.eye(n), "f_old": st.ev.J + np.linalg.norm(st.ev.grad) / 2, "stall": 0}
+    cache: dict[bytes, Evaluation] = {}
+
+    def ev_at(x: np.ndarray) -> Evaluation:
+        key = np.asarray(x, dtype=float).tobytes()
+        if key not in cache:
+            cache.clear()  # keep only the latest point (the line search moves on)
+            cache[key] = drv.evaluate(x)
+        return cache[key]
+
+    while st.phase_iteration < phase.iterations:
+        x, ev, ps = st.p, st.ev, st.phase_state
+        if np.max(np.abs(ev.grad)) <= phase.gtol:
+            return "gradient tolerance"
+        H = ps["H"]
+        d = -H @ ev.grad
+        if not ev.grad @ d < 0:  # not a descent direction: restart from the scaled identity
+            H = (phase.initial_step_norm / max(np.max(np.abs(ev.grad)), 1e-300)) * np.eye(n)
+            d = -H @ ev.grad
+        cache[np.asarray(x, float).tobytes()] = ev
+        alpha, *_ = sopt.line_search(
+            lambda z: ev_at(z).J,
+            lambda z: ev_at(z).grad,
+            x,
+            d,
+            gfk=ev.grad,
+            old_fval=ev.J,
+            old_old_fval=ps["f_old"],
+            c1=phase.c1,
+            c2=phase.c2,
+            amax=1e100,
+            extra_condition=lambda a, z, f, g: ev_at(z).n_failed <= ev.n_failed,
+        )
+        if alpha is None:
+            return "line search failed"
+        s = alpha * d
+        x_new = x + s
+        ev_new = ev_at(x_new)
+        y = ev_new.grad - ev.grad
+        ys = float(y @ s)
+        if ys > 0:  # curvature condition holds: BFGS update of the inverse Hessian
+            rho = 1.0 / ys
+            Hy = H @ y
+            H = H - rho * (np.outer(s, Hy) + np.outer(Hy, s)) + (rho * rho * (y @ Hy) + rho) * np.outer(s, s)
+        rel = (ev.J - ev_new.J) / max(1.0, abs(ev.J))
+        stall = ps["stall"] + 1 if rel <= phase.ftol else 0
+        if drv.record(phase.name, x_new, ev_new, {"H": H, "f_old": ev.J, "stall": stall}):
+            return "stopped by callback"
+        if stall >= phase.patience:
+            return "cost stagnation"
+    return "iteration cap"
+
+
+_RUNNERS: dict[type, Callable[[Any, _Driver], str]] = {Adam: _adam, BFGS: _bfgs}
+
+
+def optimise(
+    evaluate: Callable[[np.ndarray], Evaluation],
+    p0: np.ndarray | None,
+    phases: Sequence[Phase],
+    *,
+    callback: Callback | None = None,
+    state: TrainState | None = None,
+) -> TrainResult:
+    """Run the phases from ``p0`` (or continue ``state``) and return the result.
+
+    Iteration 0 records ``p0`` itself. ``callback(record, state)`` sees every
+    committed iterate; returning True stops the run. Ctrl-C (``KeyboardInterrupt``)
+    stops cleanly at the last committed iterate with ``interrupted=True``.
+    """
+    for ph in phases:
+        if type(ph) not in _RUNNERS:
+            raise TypeError(f"unknown optimiser phase {ph!r}")
+    if state is None:
+        if p0 is None:
+            raise ValueError("optimise needs p0 or a state to resume")
+        state = TrainState(p=np.asarray(p0, dtype=float))
+    drv = _Driver(evaluate, state, callback)
+    interrupted = False
+    try:
+        if state.ev is None:
+            if drv.record("init", state.p, drv.evaluate(state.p)):
+                state.done = True
+        while not state.done and state.phase_index < len(phases):
+            ph = phases[state.phase_index]
+            reason = _RUNNERS[type(ph)](ph, drv)
+            if reason == "stopped by callback":
+                break  # stays inside this phase: a resume continues it
+            state.stop_reasons.append(f"{ph.name}: {reason}")
+            state.phase_index += 1
+            state.phase_iteration, state.phase_state = 0, None
+        else:
+            state.done = True
+    except KeyboardInterrupt:
+        interrupted = True
+    best_p = state.best_p if state.best_p is not None else state.p
+    return TrainResult(
+        p_final=state.p,
+        p_best=best_p,
+        J_final=state.ev.J if state.ev is not None else float("nan"),
+        J_best=state.best_J,
+        history=list(state.history),
+        stop_reasons=list(state.stop_reasons),
+        interrupted=interrupted,
+        state=state,
+    )

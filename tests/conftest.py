@@ -1,0 +1,82 @@
+"""Shared fixtures: float64, small problems, and compiled ensembles reused across tests."""
+
+import os
+
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from ctpg.ensemble import Ensemble  # noqa: E402
+from ctpg.gradients import get_method  # noqa: E402
+from ctpg.systems.linear import lqr_problem  # noqa: E402
+from ctpg.systems.pendulum import pendulum_problem  # noqa: E402
+
+# Linear-quadratic case (a): a lightly damped oscillator under a fixed stabilising gain.
+LQR = dict(
+    A=np.array([[0.0, 1.0], [-1.0, -0.5]]),
+    B=np.array([[0.0], [1.0]]),
+    Q=np.diag([1.0, 0.5]),
+    R=np.array([[0.2]]),
+    S=np.diag([0.5, 0.3]),
+    W0=np.array([[-0.5, -0.3]]),
+    x0s=np.array([[1.0, 0.0], [0.0, 1.0], [0.5, -0.5]]),
+    T=2.0,
+)
+
+
+class EnsembleCache:
+    """Builds each (problem, method) ensemble once per session."""
+
+    def __init__(self, problem):
+        self.problem = problem
+        self._cache = {}
+
+    def __getitem__(self, name):
+        if name not in self._cache:
+            self._cache[name] = Ensemble(self.problem, get_method(name))
+        return self._cache[name]
+
+
+@pytest.fixture(scope="session")
+def lqr_tight():
+    """Case (a) at tight solver tolerances (rtol 1e-10, atol 1e-12)."""
+    kw = {k: LQR[k] for k in ("A", "B", "Q", "R", "S", "W0", "x0s")}
+    return EnsembleCache(lqr_problem(**kw, T=LQR["T"], rtol=1e-10, atol=1e-12))
+
+
+@pytest.fixture(scope="session")
+def lqr_default():
+    """Case (a) at the paper's default tolerances (rtol 1e-3, atol 1e-6)."""
+    kw = {k: LQR[k] for k in ("A", "B", "Q", "R", "S", "W0", "x0s")}
+    return EnsembleCache(lqr_problem(**kw, T=LQR["T"], rtol=1e-3, atol=1e-6))
+
+
+@pytest.fixture(scope="session")
+def pendulum_tight():
+    """Case (b): pendulum, NN-scheduled PID with bounded gains, 6 scenarios, rtol 1e-10."""
+    return EnsembleCache(pendulum_problem(rtol=1e-10, atol=1e-12))
+
+
+@pytest.fixture(scope="session")
+def pendulum_default():
+    """Case (b) at the paper's default tolerances."""
+    return EnsembleCache(pendulum_problem(rtol=1e-3, atol=1e-6))
+
+
+@pytest.fixture(scope="session")
+def pendulum_p():
+    """A generic (seeded, perturbed) parameter vector for the pendulum policy."""
+    prob = pendulum_problem()
+    rng = np.random.default_rng(1)
+    return np.asarray(prob.p0) + 0.3 * rng.standard_normal(prob.n_params)
+
+
+def directional_fd(cost, p, d, h):
+    """Fourth-order central difference of ``cost`` at ``p`` along ``d``."""
+    f = lambda a: float(cost(p + a * d).J)  # noqa: E731
+    return (8 * (f(h) - f(-h)) - (f(2 * h) - f(-2 * h))) / (12 * h)

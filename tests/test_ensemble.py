@@ -1,0 +1,86 @@
+"""Ensemble mean, failure handling and parameter checks."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ctpg.ensemble import Ensemble, ParameterError
+from ctpg.forward import LEFT_VALID_REGION, OK
+from ctpg.gradients import get_method
+from ctpg.policies import Linear
+from ctpg.problem import Cost, FunctionPlant, L2Regulariser, Problem, SolverSettings, StateBounds
+from ctpg.scenarios import Scenarios
+from ctpg.structures import StaticFeedback
+
+PENALTY = 50.0
+REG = 0.1
+
+
+def blowup_problem(x0s):
+    """``x' = x^2 + u``, ``u = w x``: from x0 = 2 the state escapes in finite time."""
+    plant = FunctionPlant(lambda t, x, u: x**2 + u, lambda t, x: x, n_x=1, n_u=1)
+    return Problem(
+        plant,
+        StaticFeedback(1),
+        Linear(jnp.array([[-0.5]])),
+        Cost(lambda t, x, xc, y, u, r: x[0] ** 2 + u[0] ** 2, None, L2Regulariser(REG)),
+        Scenarios(np.array(x0s, float)[:, None], np.zeros((len(x0s), 1))),
+        t_span=(0.0, 3.0),
+        solver=SolverSettings(rtol=1e-8, atol=1e-10, max_steps=4096),
+        valid=StateBounds((-1e3,), (1e3,)),
+        failure_cost=PENALTY,
+    )
+
+
+@pytest.fixture(scope="module")
+def with_and_without():
+    return blowup_problem([0.2, 2.0, -0.5]), blowup_problem([0.2, -0.5])
+
+
+@pytest.mark.parametrize("name", ["interpolating", "quadrature", "backsolve", "direct", "euler"])
+def test_diverging_scenario_is_cut_off_penalised_and_counted(with_and_without, name):
+    full, healthy = with_and_without
+    p = full.p0
+    a = Ensemble(full, get_method(name))(p)
+    b = Ensemble(healthy, get_method(name))(p)
+    ps = a.per_scenario
+    assert a.n_failed == 1
+    assert np.asarray(ps.status).tolist() == [OK, LEFT_VALID_REGION, OK]
+    # cut off early: at the escape (t ~ 0.57 s), far from t_f = 3 s and from max_steps
+    assert float(ps.t_end[1]) < 0.6
+    assert int(ps.fwd_accepted[1] + ps.fwd_rejected[1]) < 0.2 * full.solver.max_steps
+    assert float(ps.cost[1]) == PENALTY and np.all(np.asarray(ps.grad[1]) == 0.0)
+    assert np.all(np.isfinite(np.asarray(a.grad))) and np.isfinite(float(a.J))
+    # the rest of the ensemble is unaffected: same per-scenario costs and gradients
+    np.testing.assert_allclose(np.asarray(ps.cost)[[0, 2]], np.asarray(b.per_scenario.cost), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(ps.grad)[[0, 2]], np.asarray(b.per_scenario.grad), rtol=1e-12)
+    # and the mean: (sum of healthy)/3 + penalty/3 + R, gradient (sum of healthy)/3 + dR
+    w = float(np.asarray(p)[0])
+    dR = 2 * REG * w
+    g_healthy_sum = 2 * (float(b.grad[0]) - dR)
+    assert float(a.grad[0]) == pytest.approx(g_healthy_sum / 3 + dR, rel=1e-12)
+    J_healthy_sum = 2 * (float(b.J) - REG * w**2)
+    assert float(a.J) == pytest.approx((J_healthy_sum + PENALTY) / 3 + REG * w**2, rel=1e-12)
+
+
+def test_step_size_collapse_is_a_reported_failure():
+    """A vector field that turns NaN inside the valid region: steps collapse -> failed, finite."""
+    plant = FunctionPlant(lambda t, x, u: jnp.where(x > 1.5, jnp.nan, 1.0) + 0 * u, lambda t, x: x, n_x=1, n_u=1)
+    prob = Problem(
+        plant, StaticFeedback(1), Linear(jnp.array([[0.1]])),
+        Cost(lambda t, x, xc, y, u, r: x[0] ** 2),
+        Scenarios(np.array([[0.0], [-5.0]]), np.zeros((2, 1))), t_span=(0.0, 3.0),
+        solver=SolverSettings(rtol=1e-6, atol=1e-8, max_steps=500), valid=StateBounds((-10.0,), (10.0,)),
+    )
+    res = Ensemble(prob, get_method("interpolating"))(prob.p0)
+    assert np.asarray(res.per_scenario.status)[0] != OK and np.asarray(res.per_scenario.status)[1] == OK
+    assert np.isfinite(float(res.J)) and np.all(np.isfinite(np.asarray(res.grad)))
+    assert int(res.per_scenario.fwd_accepted[0] + res.per_scenario.fwd_rejected[0]) < 500
+
+
+def test_bad_parameters_are_refused(with_and_without):
+    ens = Ensemble(with_and_without[1], get_method("interpolating"))
+    with pytest.raises(ParameterError, match="shape"):
+        ens(np.zeros(3))
+    with pytest.raises(ParameterError, match="non-finite entries at index \\[0\\]"):
+        ens(np.array([np.nan]))

@@ -1,0 +1,147 @@
+"""Gradient methods against closed forms, finite differences and each other."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import LQR, directional_fd
+
+from ctpg.ensemble import Ensemble
+from ctpg.gradients import Backsolve, Interpolating, get_method, scenario_cost
+from ctpg.systems.linear import closed_form_cost, lqr_problem
+
+ADAPTIVE = ["interpolating", "quadrature", "backsolve", "direct"]
+ALL = ADAPTIVE + ["euler"]
+
+
+def lqr_exact(W):
+    W = np.asarray(W).reshape(1, 2)
+    return np.mean([closed_form_cost(LQR["A"], LQR["B"], W, LQR["Q"], LQR["R"], LQR["S"], LQR["T"], x) for x in LQR["x0s"]])
+
+
+def lqr_exact_grad(W, h=1e-6):
+    W = np.asarray(W, float).ravel()
+    return np.array([(lqr_exact(W + h * e) - lqr_exact(W - h * e)) / (2 * h) for e in np.eye(W.size)])
+
+
+@pytest.mark.parametrize("name", ADAPTIVE)
+def test_lqr_cost_and_gradient_match_closed_form(lqr_tight, name):
+    res = lqr_tight[name](lqr_tight.problem.p0)
+    W0 = LQR["W0"]
+    assert float(res.J) == pytest.approx(lqr_exact(W0), rel=1e-9)
+    np.testing.assert_allclose(np.asarray(res.grad), lqr_exact_grad(W0), rtol=1e-7)
+    assert res.n_failed == 0
+
+
+def test_euler_converges_to_closed_form(lqr_tight):
+    res = lqr_tight["euler"](lqr_tight.problem.p0)  # dt = 1e-3, first order
+    assert float(res.J) == pytest.approx(lqr_exact(LQR["W0"]), rel=3e-3)
+    g, g_exact = np.asarray(res.grad), lqr_exact_grad(LQR["W0"])
+    assert np.linalg.norm(g - g_exact) / np.linalg.norm(g_exact) < 1e-2
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_lqr_gradient_matches_fd_of_own_cost(lqr_tight, name):
+    ens = lqr_tight[name]
+    p = np.asarray(lqr_tight.problem.p0)
+    g = np.asarray(ens(p).grad)
+    for d in np.eye(2):
+        fd = directional_fd(ens.cost, p, d, 1e-3)
+        assert g @ d == pytest.approx(fd, rel=1e-8, abs=1e-12)
+
+
+@pytest.mark.parametrize("name", ["interpolating", "quadrature", "direct", "euler"])
+def test_pendulum_gradient_matches_fd_of_own_cost(pendulum_tight, pendulum_p, name):
+    ens = pendulum_tight[name]
+    g = np.asarray(ens(pendulum_p).grad)
+    rng = np.random.default_rng(7)
+    for _ in range(2):
+        d = rng.standard_normal(g.size)
+        d /= np.linalg.norm(d)
+        fd = directional_fd(ens.cost, pendulum_p, d, 1e-3)
+        assert g @ d == pytest.approx(fd, rel=1e-7, abs=1e-10)
+
+
+@pytest.mark.parametrize("name", ["interpolating", "quadrature", "backsolve"])
+def test_pendulum_adjoints_match_direct_tight(pendulum_tight, pendulum_p, name):
+    """Case (b) under vmap, with terminal cost and regulariser, at rtol 1e-10."""
+    g = np.asarray(pendulum_tight[name](pendulum_p).grad)
+    g_ref = np.asarray(pendulum_tight["direct"](pendulum_p).grad)
+    assert np.linalg.norm(g - g_ref) / np.linalg.norm(g_ref) < 1e-9
+
+
+@pytest.mark.parametrize("name", ["interpolating", "quadrature"])
+def test_adjoints_match_direct_at_default_tolerances(lqr_default, pendulum_default, pendulum_p, name):
+    for cache, p in ((lqr_default, lqr_default.problem.p0), (pendulum_default, pendulum_p)):
+        g = np.asarray(cache[name](p).grad)
+        g_ref = np.asarray(cache["direct"](p).grad)
+        assert np.linalg.norm(g - g_ref) / np.linalg.norm(g_ref) < 1e-2
+
+
+def test_per_scenario_results_under_vmap_match_single_scenario(pendulum_tight, pendulum_p):
+    prob = pendulum_tight.problem
+    batched = pendulum_tight["interpolating"](pendulum_p).per_scenario
+    x0s, rs = prob.scenarios.arrays(jnp.float64)
+    single = jax.jit(lambda p, x0, r: Interpolating().value_and_grad(prob, p, x0, r))
+    for j in (0, 3, 5):
+        one = single(jnp.asarray(pendulum_p), x0s[j], rs[j])
+        assert float(one.cost) == pytest.approx(float(batched.cost[j]), rel=1e-12)
+        np.testing.assert_allclose(np.asarray(one.grad), np.asarray(batched.grad[j]), rtol=1e-9, atol=1e-14)
+
+
+def test_custom_vjp_composes_with_grad_jit_vmap(pendulum_tight, pendulum_p):
+    prob = pendulum_tight.problem
+    J = scenario_cost(prob, Interpolating())
+    x0s, rs = prob.scenarios.arrays(jnp.float64)
+    p = jnp.asarray(pendulum_p)
+
+    @jax.jit
+    def mean_cost(p):
+        return jnp.mean(jax.vmap(J, in_axes=(None, 0, 0))(p, x0s, rs)) + prob.cost.R(p)
+
+    val, g = jax.value_and_grad(mean_cost)(p)
+    ref = pendulum_tight["interpolating"](pendulum_p)
+    assert float(val) == pytest.approx(float(ref.J), rel=1e-12)
+    np.testing.assert_allclose(np.asarray(g), np.asarray(ref.grad), rtol=1e-10, atol=1e-14)
+    # a chain rule through the custom VJP: d/dc J(c * p) at c = 1 is p . grad
+    dc = jax.grad(lambda c: mean_cost(c * p))(1.0)
+    assert float(dc) == pytest.approx(float(p @ g), rel=1e-9)
+
+
+def _fast_stable_problem(method_tol=1e-8):
+    """A strongly stable loop (eigenvalues -15, -20) over 3 s: backward growth e^60."""
+    A = np.array([[-15.0, 0.0], [0.0, -20.0]])
+    B = np.eye(2)
+    return lqr_problem(A, B, np.eye(2), 0.1 * np.eye(2), np.eye(2), -0.1 * np.eye(2), np.array([[1.0, 1.0]]), T=3.0,
+                       rtol=method_tol, atol=1e-10)
+
+
+def test_backsolve_is_wrong_on_a_stable_loop_and_says_so():
+    prob = _fast_stable_problem()
+    W = np.asarray(prob.p0).reshape(2, 2)
+    exact = np.array([
+        (closed_form_cost(prob.plant.A, prob.plant.B, (W.ravel() + h * e).reshape(2, 2), np.eye(2), 0.1 * np.eye(2), np.eye(2), 3.0, [1, 1])
+         - closed_form_cost(prob.plant.A, prob.plant.B, (W.ravel() - h * e).reshape(2, 2), np.eye(2), 0.1 * np.eye(2), np.eye(2), 3.0, [1, 1])) / (2 * h)
+        for h in [1e-6] for e in np.eye(4)
+    ])
+    good = Ensemble(prob, Interpolating())(prob.p0)
+    bad = Ensemble(prob, Backsolve())(prob.p0)
+    np.testing.assert_allclose(np.asarray(good.grad), exact, rtol=1e-6)
+    x0_err = float(bad.per_scenario.x0_error[0])
+    if bad.n_failed == 0:
+        rel = np.linalg.norm(np.asarray(bad.grad) - exact) / np.linalg.norm(exact)
+        assert rel > 1e-2
+    assert x0_err > 1e-2 or bad.n_failed == 1
+    assert np.all(np.isfinite(np.asarray(bad.grad))) and np.isfinite(float(bad.J))
+
+
+def test_backsolve_reconstruction_small_where_stable(lqr_tight):
+    res = lqr_tight["backsolve"](lqr_tight.problem.p0)
+    assert float(np.max(res.per_scenario.x0_error)) < 1e-8
+
+
+def test_unknown_method_is_refused():
+    with pytest.raises(ValueError, match="unknown gradient method 'adjoint'"):
+        get_method("adjoint")
+    with pytest.raises(ValueError, match="dt must be positive"):
+        get_method("euler", dt=0.0)

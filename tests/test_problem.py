@@ -1,0 +1,113 @@
+"""Problem definitions: each kind of bad input raises an error naming the piece."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ctpg.policies import MLP, Bounded, Linear, PolicyError
+from ctpg.problem import Cost, FunctionPlant, Problem, ProblemError, SolverSettings, StateBounds
+from ctpg.scenarios import ScenarioError, Scenarios
+from ctpg.structures import PID, StaticFeedback
+from ctpg.systems.pendulum import Pendulum
+
+
+def running(t, x, xc, y, u, r):
+    return jnp.sum(x**2)
+
+
+def base(**changes):
+    kw = dict(
+        plant=Pendulum(),
+        structure=PID(),
+        policy=Bounded(MLP([3, 4, 3], ["tanh", "linear"]), (0.1, 0.0, 0.1), (10.0, 1.0, 2.0)),
+        cost=Cost(running),
+        scenarios=Scenarios(np.array([[0.1, 0.0], [0.2, 0.0]]), np.array([[0.0], [0.5]])),
+        t_span=(0.0, 1.0),
+    )
+    kw.update(changes)
+    return Problem(**kw)
+
+
+def test_valid_problem_builds():
+    prob = base()
+    assert prob.n_s == 3 and prob.n_params == 3 * 4 + 4 + 4 * 3 + 3
+
+
+def test_wrong_initial_state_size():
+    with pytest.raises(ProblemError, match="scenarios.x0: initial states have size 3, plant.n_x is 2"):
+        base(scenarios=Scenarios(np.zeros((2, 3)), np.zeros((2, 1))))
+
+
+def test_policy_output_does_not_match_structure():
+    with pytest.raises(ProblemError, match="policy: output shape \\(2,\\) does not match the structure's n_gains = 3"):
+        base(policy=MLP([3, 4, 2], ["tanh", "linear"]))
+
+
+def test_policy_input_size_mismatch_names_policy():
+    with pytest.raises(ProblemError, match="policy \\(inputs of shape \\(3,\\)\\)"):
+        base(policy=MLP([5, 4, 3], ["tanh", "linear"]))
+
+
+def test_gain_bounds_lower_not_below_upper():
+    with pytest.raises(PolicyError, match="lower >= upper at output index \\[1\\]"):
+        Bounded(MLP([3, 3], ["linear"]), (0.0, 2.0, 0.0), (1.0, 2.0, 1.0))
+
+
+def test_state_bounds_lower_not_below_upper():
+    with pytest.raises(ProblemError, match="StateBounds: lower >= upper at state index \\[0\\]"):
+        StateBounds((1.0, 0.0), (0.0, 1.0))
+
+
+def test_state_bounds_wrong_length():
+    with pytest.raises(ProblemError, match="valid: StateBounds has 1 entries, plant.n_x is 2"):
+        base(valid=StateBounds((-1.0,), (1.0,)))
+
+
+def test_empty_scenario_set():
+    with pytest.raises(ProblemError, match="scenario set is empty"):
+        base(scenarios=Scenarios(np.zeros((0, 2)), np.zeros((0, 1))))
+    with pytest.raises(ScenarioError, match="axis 'theta0' has no values"):
+        Scenarios.grid({"theta0": []}, lambda pt: ([pt["theta0"], 0.0], [0.0]))
+
+
+def test_plant_dynamics_wrong_shape():
+    bad = FunctionPlant(lambda t, x, u: jnp.zeros(3), lambda t, x: x, n_x=2, n_u=1)
+    with pytest.raises(ProblemError, match="plant.dynamics returns shape \\(3,\\), plant.n_x is 2"):
+        base(plant=bad)
+
+
+def test_control_wrong_shape():
+    bad = FunctionPlant(lambda t, x, u: x, lambda t, x: x, n_x=2, n_u=2)
+    with pytest.raises(ProblemError, match="structure.control returns shape \\(1,\\), plant.n_u is 2"):
+        base(plant=bad)
+
+
+def test_running_cost_not_scalar():
+    with pytest.raises(ProblemError, match="cost.running must return a scalar"):
+        base(cost=Cost(lambda t, x, xc, y, u, r: x))
+
+
+def test_failing_piece_is_named():
+    def broken(t, x):
+        raise RuntimeError("boom")
+
+    with pytest.raises(ProblemError, match="plant.output: evaluating it failed: RuntimeError: boom"):
+        base(plant=FunctionPlant(lambda t, x, u: x, broken, n_x=2, n_u=1))
+
+
+def test_bad_time_span_and_tolerances():
+    with pytest.raises(ProblemError, match="t_span"):
+        base(t_span=(1.0, 1.0))
+    with pytest.raises(ProblemError, match="SolverSettings.rtol must be a positive number"):
+        SolverSettings(rtol=-1e-3)
+    with pytest.raises(ProblemError, match="SolverSettings.atol"):
+        SolverSettings(atol=float("nan"))
+
+
+def test_open_loop_and_state_feedback_are_expressible():
+    from ctpg.structures import OpenLoop
+
+    prob = base(structure=OpenLoop(n_gains=1), policy=MLP([1, 4, 1], ["tanh", "linear"]))
+    assert prob.n_params == 4 + 4 + 4 + 1
+    prob = base(structure=StaticFeedback(n_gains=1), policy=Linear(jnp.array([[-1.0, -1.0]])))
+    assert prob.n_params == 2
