@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -264,19 +265,21 @@ def _bfgs(phase: BFGS, drv: _Driver) -> str:
             H = (phase.initial_step_norm / max(np.max(np.abs(ev.grad)), 1e-300)) * np.eye(n)
             d = -H @ ev.grad
         cache[np.asarray(x, float).tobytes()] = ev
-        alpha, *_ = sopt.line_search(
-            lambda z: ev_at(z).J,
-            lambda z: ev_at(z).grad,
-            x,
-            d,
-            gfk=ev.grad,
-            old_fval=ev.J,
-            old_old_fval=ps["f_old"],
-            c1=phase.c1,
-            c2=phase.c2,
-            amax=1e100,
-            extra_condition=lambda a, z, f, g: ev_at(z).n_failed <= ev.n_failed,
-        )
+        with warnings.catch_warnings():  # a failed search returns None, handled below
+            warnings.simplefilter("ignore", RuntimeWarning)  # scipy LineSearchWarning
+            alpha, *_ = sopt.line_search(
+                lambda z: ev_at(z).J,
+                lambda z: ev_at(z).grad,
+                x,
+                d,
+                gfk=ev.grad,
+                old_fval=ev.J,
+                old_old_fval=ps["f_old"],
+                c1=phase.c1,
+                c2=phase.c2,
+                amax=1e100,
+                extra_condition=lambda a, z, f, g: ev_at(z).n_failed <= ev.n_failed,
+            )
         if alpha is None:
             return "line search failed"
         s = alpha * d
