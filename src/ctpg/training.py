@@ -260,26 +260,17 @@ def _bfgs(phase: BFGS, drv: _Driver) -> str:
         if np.max(np.abs(ev.grad)) <= phase.gtol:
             return "gradient tolerance"
         H = ps["H"]
-        d = -H @ ev.grad
-        if not ev.grad @ d < 0:  # not a descent direction: restart from the scaled identity
-            H = (phase.initial_step_norm / max(np.max(np.abs(ev.grad)), 1e-300)) * np.eye(n)
-            d = -H @ ev.grad
         cache[np.asarray(x, float).tobytes()] = ev
-        with warnings.catch_warnings():  # a failed search returns None, handled below
-            warnings.simplefilter("ignore", RuntimeWarning)  # scipy LineSearchWarning
-            alpha, *_ = sopt.line_search(
-                lambda z: ev_at(z).J,
-                lambda z: ev_at(z).grad,
-                x,
-                d,
-                gfk=ev.grad,
-                old_fval=ev.J,
-                old_old_fval=ps["f_old"],
-                c1=phase.c1,
-                c2=phase.c2,
-                amax=1e100,
-                extra_condition=lambda a, z, f, g: ev_at(z).n_failed <= ev.n_failed,
-            )
+        alpha = None
+        for attempt in range(2):
+            d = -H @ ev.grad
+            if attempt == 1 or not ev.grad @ d < 0:
+                # not a descent direction, or the search failed: restart from the scaled identity
+                H = (phase.initial_step_norm / max(np.max(np.abs(ev.grad)), 1e-300)) * np.eye(n)
+                d = -H @ ev.grad
+            alpha = _wolfe_search(phase, ev_at, x, d, ev, ps["f_old"])
+            if alpha is not None:
+                break
         if alpha is None:
             return "line search failed"
         s = alpha * d
@@ -298,6 +289,33 @@ def _bfgs(phase: BFGS, drv: _Driver) -> str:
         if stall >= phase.patience:
             return "cost stagnation"
     return "iteration cap"
+
+
+def _wolfe_search(
+    phase: BFGS, ev_at: Callable[[np.ndarray], Evaluation], x: np.ndarray, d: np.ndarray, ev: Evaluation, f_old: float
+) -> float | None:
+    """Strong-Wolfe step length along ``d`` (SciPy), rejecting points with more failed scenarios.
+
+    ``maxiter`` is raised from SciPy's 10 because the search doubles the trial step
+    from the tiny initial step norm; 60 doublings reach any useful length.
+    """
+    with warnings.catch_warnings():  # a failed search returns None
+        warnings.simplefilter("ignore", RuntimeWarning)  # scipy's LineSearchWarning
+        alpha, *_ = sopt.line_search(
+            lambda z: ev_at(z).J,
+            lambda z: ev_at(z).grad,
+            x,
+            d,
+            gfk=ev.grad,
+            old_fval=ev.J,
+            old_old_fval=f_old,
+            c1=phase.c1,
+            c2=phase.c2,
+            amax=1e100,
+            extra_condition=lambda a, z, f, g: ev_at(z).n_failed <= ev.n_failed,
+            maxiter=60,
+        )
+    return alpha
 
 
 _RUNNERS: dict[type, Callable[[Any, _Driver], str]] = {Adam: _adam, BFGS: _bfgs}
