@@ -91,12 +91,20 @@ class Ensemble:
         self._fns: dict[str, Callable[..., EnsembleResult]] = {"value_and_grad": jax.jit(vg), "cost": jax.jit(cost)}
         self._compiled: dict[str, Any] = {}
 
+    def compile(self, *which: str) -> float:
+        """Compile the entry points ``which`` (default: cost and gradient) now; seconds taken."""
+        total = 0.0
+        for w in which or ("value_and_grad",):
+            if w not in self._compiled:
+                t = time.perf_counter()
+                self._compiled[w] = self._fns[w].lower(self.problem.p0, self.x0s, self.rs).compile()
+                self.compile_s[w] = time.perf_counter() - t
+            total += self.compile_s[w]
+        return total
+
     def _call(self, which: str, p: Any) -> EnsembleResult:
         p = check_parameters(self.problem, p)
-        if which not in self._compiled:
-            t = time.perf_counter()
-            self._compiled[which] = self._fns[which].lower(p, self.x0s, self.rs).compile()
-            self.compile_s[which] = time.perf_counter() - t
+        self.compile(which)
         out = self._compiled[which](p, self.x0s, self.rs)
         return jax.block_until_ready(out)
 

@@ -66,11 +66,10 @@ Cost
     L = 100 ((a_z - a_z_ref)/(1 + |a_z_cmd|))^2 + 0.01 (delta_c/(5 pi/36))^2 + 0.1 (delta_dot/1.5)^2
     phi = 0,    R(p) = 1e-4 ||p||_2^2,    t in [0, 3] s.
 
-Numbers measured on this problem (float64, Tsit5, rtol 1e-3, atol 1e-6; base case,
-Glorot init, seed 0, all 108 scenarios)
-------------------------------------------------------------------------------------
-See :data:`FAILURE_COST` and :data:`MAX_STEPS` for the measured cost range and step
-counts behind the chosen defaults.
+Measured numbers
+----------------
+The comments at :data:`MAX_STEPS`, :data:`FAILURE_COST` and :data:`VALID_BOUNDS` give
+the step counts, per-scenario costs and state excursions behind the chosen defaults.
 """
 
 from __future__ import annotations
@@ -124,32 +123,38 @@ WIDTHS = (3, 10, 10, 3)
 TAU_REF = 0.2
 REG_WEIGHT = 1e-4
 
-#: Bound on the adaptive steps of every solve (forward and backward).
-#: Measured at Glorot init, seed 0 (base case, rtol 1e-3, atol 1e-6, float64): forward
-#: 111-127 accepted steps and 0-5 rejected per scenario, the interpolating adjoint's
-#: backward solve 88-108 accepted steps. The step size is limited by the stability of
-#: the explicit solver on the actuator mode (omega_a = 150 rad/s), so a stable loop needs
-#: roughly 100-200 steps over 3 s whatever the gains; 2000 leaves an order of magnitude
-#: of headroom (a solve hitting it is reported as failed) and still bounds the cost of a
-#: stiff, runaway scenario.
+#: Bound on the adaptive steps (accepted plus rejected) of every solve, forward and backward.
+#: Measured (base case, float64, rtol 1e-3, atol 1e-6, all 108 scenarios): at Glorot init
+#: (seed 0) the forward solve takes 101-230 accepted and 30-87 rejected steps per scenario,
+#: the interpolating adjoint's backward solve 106-147 accepted and 26-52 rejected; after
+#: 150 Adam iterations (J = 12.8) up to 276 accepted / 58 rejected forward and 193
+#: accepted backward. The step size is set by the explicit solver's stability on the fast
+#: actuator and short-period modes (omega_a = 150 rad/s), hence the many rejections and a
+#: count of a few hundred steps for any stable loop. 2000 leaves a factor of 5 or more of
+#: headroom while bounding a stiff runaway scenario (one that hits it is reported failed).
+#: Tight-tolerance checks (rtol 1e-10) need ~4000 steps and must raise it.
 MAX_STEPS = 2000
 
-#: Penalty a failed (diverged, aborted) scenario contributes to the ensemble mean.
-#: A healthy scenario's cost is bounded by roughly 100 * 3 s * (worst relative tracking
-#: error)^2 plus the actuator terms. Measured: at Glorot init (seed 0) the 108 healthy
-#: scenario costs lie in [10.2, 64.7] (mean 29.6); a stable but slow fixed-gain loop
-#: (K = 0.5, 0.02, 0.3) gives up to ~230; a loop that does not track at all (|a_z| stays
-#: 0) costs ~ 100 * 3 * (a_z_cmd / (1 + |a_z_cmd|))^2 <= 300 plus a few units. 1000 is
-#: therefore above any non-divergent response over the 3 s horizon, so a diverging
-#: scenario can never look better than a poor healthy one, and finite so the ensemble
-#: mean stays usable (it is the same order as the authors' penalty idea).
-FAILURE_COST = 1000.0
+#: Penalty a failed (diverged or aborted) scenario contributes to the ensemble mean, with
+#: zero gradient. It must be finite and above the cost of any healthy scenario. Measured
+#: per-scenario costs (base case, float64): Glorot init, seed 0: 47.4 to 1189.4 (J = 275.5;
+#: the largest are the ``a_z_cmd = 0`` scenarios at 8000 m / 900 m/s, which oscillate with
+#: growing amplitude but stay in the valid region; their tracking error is normalised by
+#: 1 + |a_z_cmd| = 1 only); after 150 Adam iterations: 1.4 to 77.1 (J = 12.8); good fixed
+#: gains, e.g. (K_A, K_I, K_R) = (1, 0.05, 1): up to 126. 1e4 is about 8 times the worst
+#: healthy scenario seen at the starting point of training, so a diverging scenario never
+#: looks cheaper than a healthy one, yet it is finite, and one failure moves the mean of
+#: 108 scenarios by ~93, which a line search notices without the mean being swamped.
+#: (Strongly unstable fixed gains can keep an ``a_z_cmd = 0`` scenario inside the valid
+#: region with an oscillating a_z of tens of m/s^2 and a cost of 1e5 to 1e7: such loops
+#: are not healthy, and no finite penalty can sit above every such cost.)
+FAILURE_COST = 1.0e4
 
 
 # ------------------------------------------------------------------- constants
 @dataclasses.dataclass(frozen=True)
 class MissileConstants:
-    """Model constants of the paper's Table 1 (from Mracek & Ridgely 1997). SI units."""
+    """Model constants of the paper's Table 1 (the paper takes them from Mracek 1997). SI units."""
 
     a_a: float = -0.3
     a_n: float = 19.373
@@ -316,17 +321,20 @@ def make_policy(
     k_lb: Sequence[float] = K_LB,
     k_ub: Sequence[float] = K_UB,
     input_scale: Sequence[float] = INPUT_SCALE,
+    activations: Sequence[str] | None = None,
 ) -> eqx.Module:
     """The gain-scheduling network ``K = pi([|alpha|, M, h]; p)``.
 
     ``base`` / ``discrete``: ``Normalised(Bounded(MLP(widths), k_lb, k_ub), input_scale)``,
     i.e. ``K = K_lb + (K_ub - K_lb) sigmoid(MLP(x / input_scale))``.
     ``unscaled``: ``Normalised(MLP(widths), input_scale)``, the linear output is ``K``.
-    With the default widths both have 183 parameters (flat layout: layer by layer,
-    ``W`` row-major then ``b``; see :func:`ctpg.policies.flat_layout`).
+    With the default widths both have 183 parameters (flat layout: all weights, layer
+    by layer, row-major, then all biases; see :func:`ctpg.policies.flat_layout`).
+    ``activations`` defaults to tanh on the hidden layers and a linear output layer.
     """
     _check_case(case)
-    activations = ("tanh",) * (len(widths) - 2) + ("linear",)  # ("tanh", "tanh", "linear")
+    if activations is None:
+        activations = ("tanh",) * (len(widths) - 2) + ("linear",)  # ("tanh", "tanh", "linear")
     net = MLP(widths, activations, seed=seed, init=init, dtype=dtype)
     inner = net if case == "unscaled" else Bounded(net, k_lb, k_ub)
     return Normalised(inner, input_scale)
@@ -377,25 +385,30 @@ def scenario_grid(
 
 
 # --------------------------------------------------------------- valid region
-#: Bounds of :func:`valid_region`, per plant state (lower, upper).
+#: Bounds of :func:`valid_region`, per plant state (lower, upper). Measured extremes of
+#: healthy flight over the 108 scenarios and 3 s (Glorot init seed 0, a trained-ish point,
+#: four stabilising fixed-gain sets): h in [4517, 8402] m, V in [553, 900] m/s,
+#: |alpha| <= 0.53 rad, |q| <= 3.0 rad/s, |theta| <= 0.9 rad, |delta| <= 0.91 rad,
+#: |delta_dot| <= 20 rad/s.
 VALID_BOUNDS = {
-    "h": (-1e4, 5e4),  # m: healthy flight changes h by < 100 m in 3 s
-    "V": (10.0, 5000.0),  # m/s: healthy V stays in ~[650, 900]; V -> 0 divides by zero
-    "alpha": (-math.pi / 2, math.pi / 2),  # rad: healthy |alpha| < ~0.25; beyond 90 deg the model is void
-    "q": (-50.0, 50.0),  # rad/s: healthy |q| < ~3
-    "theta": (-10.0, 10.0),  # rad: healthy |theta| < ~0.5
-    "delta": (-2.0, 2.0),  # rad: healthy |delta| < ~0.3
-    "delta_dot": (-1e4, 1e4),  # rad/s: healthy |delta_dot| < ~15
+    "h": (-1e4, 5e4),  # m: atmosphere model (T0 - lambda h > 0 needs h < 44 km)
+    "V": (10.0, 5000.0),  # m/s: the dynamics divide by V
+    "alpha": (-math.pi / 2, math.pi / 2),  # rad: beyond 90 deg the aero model is void
+    "q": (-50.0, 50.0),  # rad/s: tumbling
+    "theta": (-10.0, 10.0),  # rad: looping / tumbling
+    "delta": (-2.0, 2.0),  # rad: 115 deg, beyond any physical fin
+    "delta_dot": (-1e3, 1e3),  # rad/s: actuator loop diverging
 }
 
 
 def valid_region() -> StateBounds:
     """Where the plant state must stay; a scenario leaving it is stopped and penalised.
 
-    The box (:data:`VALID_BOUNDS`) is an order of magnitude or more wider than any
-    healthy flight over 3 s (checked at Glorot init and with fixed stabilising gains),
-    so it never triggers on a healthy response, yet it stops a diverging scenario
-    long before its state overflows or the solver grinds through ``max_steps``:
+    The box (:data:`VALID_BOUNDS`) is at least twice (``delta``), mostly ten times or
+    more, wider than any healthy flight over 3 s (measured at Glorot init, at a
+    trained-ish point and with fixed stabilising gains), so it does not trigger on a
+    healthy response, yet it stops a diverging scenario long before its state
+    overflows or the solver grinds through ``max_steps``:
     ``|alpha| > 90 deg`` (the aerodynamic model is meaningless), tumbling
     (``|q| > 50 rad/s``, ``|theta| > 10 rad``), a fin beyond 2 rad, a speed near zero
     (division by ``V``) or an altitude outside the atmosphere model's range.

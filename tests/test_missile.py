@@ -1,0 +1,383 @@
+"""Tests of the paper's missile example (ctpg.systems.missile).
+
+The expensive objects (the full 108-scenario problem, its compiled ensembles and
+their results) are module-scoped fixtures shared by the tests. float64 is enabled
+by tests/conftest.py.
+"""
+
+import dataclasses
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ctpg.ensemble import Ensemble
+from ctpg.forward import LEFT_VALID_REGION, OK, solve_forward
+from ctpg.gradients import Direct, Interpolating
+from ctpg.policies import flat_layout, from_flat, to_flat
+from ctpg.problem import Cost, Plant, SolverSettings, Structure
+from ctpg.systems import missile as ms
+
+assert jax.config.jax_enable_x64, "tests/conftest.py enables float64"
+
+C = ms.MissileConstants()
+
+
+# ------------------------------------------------------------------ fixtures
+@pytest.fixture(scope="module")
+def problem():
+    return ms.make_problem()
+
+
+@pytest.fixture(scope="module")
+def interp(problem):
+    return Ensemble(problem, Interpolating())
+
+
+@pytest.fixture(scope="module")
+def interp_cost(problem, interp):
+    return interp.cost(problem.p0)
+
+
+@pytest.fixture(scope="module")
+def interp_grad(problem, interp):
+    return interp(problem.p0)
+
+
+@pytest.fixture(scope="module")
+def fixed_gain_ensemble():
+    return Ensemble(ms.make_problem(policy=ms.fixed_gain_policy(1.0, 0.05, 1.0)), Interpolating())
+
+
+# ------------------------------------------------------------------- plant
+def test_constants_are_table_1():
+    expected = dict(
+        a_a=-0.3, a_n=19.373, b_n=-31.023, c_n=-9.717, d_n=-1.948,
+        a_m=40.44, b_m=-64.015, c_m=2.922, d_m=-11.803,
+        m=204.02, I_yy=247.439, S=0.0409, d=0.2286, omega_a=150.0, zeta_a=0.7,
+        rho0=1.225, H=8435.0, gamma_a=1.4, R_a=286.0, T0=288.15, lam=0.0065, g=9.8,
+    )  # fmt: skip
+    assert dataclasses.asdict(C) == expected
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        C.m = 1.0
+
+
+def test_protocols_and_sizes():
+    plant, ap = ms.MissilePlant(), ms.ThreeLoopAutopilot()
+    assert isinstance(plant, Plant) and isinstance(ap, Structure)
+    assert (plant.n_x, plant.n_u, ap.n_xc, ap.n_gains) == (7, 1, 2, 3)
+    assert ms.X_NAMES == ("h", "V", "alpha", "q", "theta", "delta", "delta_dot")
+    assert ms.Y_NAMES[ms.Y_AZ] == "a_z" and ms.Y_NAMES[ms.Y_H] == "h" and len(ms.Y_NAMES) == 7
+
+
+def test_derivatives_at_initial_state():
+    """x0 = (5000 m, 700 m/s, 0, ...), delta_c = 0: only V and alpha move.
+
+    By hand: rho = 1.225 e^{-5000/8435}, V_s = sqrt(1.4 * 286 * (288.15 - 32.5)),
+    M = 700 / V_s = 2.1879032, dV = QS/m * a_a = -9.9778742, dalpha = g / V = 0.014.
+    """
+    plant = ms.MissilePlant()
+    x = jnp.array([5000.0, 700.0, 0, 0, 0, 0, 0])
+    dx = np.asarray(plant.dynamics(0.0, x, jnp.zeros(1)))
+    y = np.asarray(plant.output(0.0, x))
+    assert y[ms.Y_AZ] == 0.0
+    np.testing.assert_allclose(y[ms.Y_MACH], 2.187903, rtol=1e-6)
+    np.testing.assert_allclose(dx[ms.X_V], -9.977874, rtol=1e-6)
+    np.testing.assert_allclose(dx[ms.X_ALPHA], 9.8 / 700.0, rtol=1e-12)
+    others = [ms.X_H, ms.X_Q, ms.X_THETA, ms.X_DELTA, ms.X_DELTA_DOT]
+    np.testing.assert_array_equal(dx[others], 0.0)
+    np.testing.assert_array_equal(y[[ms.Y_Q, ms.Y_GAMMA, ms.Y_ABS_ALPHA]], 0.0)
+    np.testing.assert_array_equal(y[[ms.Y_V, ms.Y_H]], [700.0, 5000.0])
+
+
+def _random_states(n, seed=0):
+    rng = np.random.default_rng(seed)
+    lo = np.array([3000, 500, -0.4, -2, -0.5, -0.3, -10])
+    hi = np.array([9000, 1000, 0.4, 2, 0.5, 0.3, 10])
+    return rng.uniform(lo, hi, size=(n, 7)), rng.uniform(-0.3, 0.3, size=(n, 1))
+
+
+def test_dynamics_against_numpy_reference():
+    """The equations of the spec, written out again in numpy, at random states."""
+    plant = ms.MissilePlant()
+    xs, us = _random_states(20)
+    for x, u in zip(xs, us):
+        h, V, al, q, th, de, ded = x
+        rho = C.rho0 * np.exp(-h / C.H)
+        M = V / np.sqrt(C.gamma_a * C.R_a * (C.T0 - C.lam * h))
+        Q, ga = rho * V**2 / 2, th - al
+        CN = C.a_n * al**3 + C.b_n * al * abs(al) + C.c_n * (2 - M / 3) * al + C.d_n * de
+        CM = C.a_m * al**3 + C.b_m * al * abs(al) + C.c_m * (-7 + 8 * M / 3) * al + C.d_m * de
+        CA = C.a_a
+        expected = [
+            V * np.sin(ga),
+            Q * C.S / C.m * (CN * np.sin(al) + CA * np.cos(al)) - C.g * np.sin(ga),
+            Q * C.S / (C.m * V) * (CN * np.cos(al) - CA * np.sin(al)) + C.g / V * np.cos(ga) + q,
+            Q * C.S * C.d / C.I_yy * CM,
+            q,
+            ded,
+            -(C.omega_a**2) * (de - u[0]) - 2 * C.zeta_a * C.omega_a * ded,
+        ]
+        a_z = Q * C.S / C.m * (CN * np.cos(al) - CA * np.sin(al))
+        np.testing.assert_allclose(plant.dynamics(0.0, jnp.asarray(x), jnp.asarray(u)), expected, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(
+            plant.output(0.0, jnp.asarray(x)), [a_z, q, V, ga, abs(al), M, h], rtol=1e-12, atol=1e-12
+        )
+
+
+def test_az_is_the_papers_definition():
+    """a_z (closed form) = -V dgamma/dt - g cos(gamma) with dgamma/dt = q - dalpha/dt."""
+    plant = ms.MissilePlant()
+    xs, us = _random_states(10, seed=1)
+    for x, u in zip(jnp.asarray(xs), jnp.asarray(us)):
+        dx, y = plant.dynamics(0.0, x, u), plant.output(0.0, x)
+        dgamma = dx[ms.X_THETA] - dx[ms.X_ALPHA]
+        paper = -x[ms.X_V] * dgamma - C.g * jnp.cos(y[ms.Y_GAMMA])
+        np.testing.assert_allclose(y[ms.Y_AZ], paper, rtol=1e-10, atol=1e-9)
+        aero = plant.aero(x)
+        assert float(aero.a_z) == float(y[ms.Y_AZ]) and float(aero.M) == float(y[ms.Y_MACH])
+
+
+def test_float32_preserved():
+    plant, ap = ms.MissilePlant(), ms.ThreeLoopAutopilot()
+    xs, us = _random_states(1, seed=2)
+    x64, u64 = jnp.asarray(xs[0]), jnp.asarray(us[0])
+    x, u = x64.astype(jnp.float32), u64.astype(jnp.float32)
+    t = jnp.float32(0.5)
+    dx, y = plant.dynamics(t, x, u), plant.output(t, x)
+    f32 = lambda v: jnp.array(v, jnp.float32)  # noqa: E731
+    xc, r, K = f32([0.1, 20.0]), f32([50.0]), f32([1, 0.1, 0.5])
+    outs = [dx, y, ap.xc0(r), ap.policy_inputs(t, xc, y, r), ap.dynamics(t, xc, y, r, K), ap.control(t, xc, y, r, K),
+            ms.running_cost(t, x, xc, y, u, r)]  # fmt: skip
+    assert all(o.dtype == jnp.float32 for o in outs)
+    np.testing.assert_allclose(dx, plant.dynamics(0.5, x64, u64), rtol=1e-4, atol=1e-3)
+    pol = ms.make_policy(dtype=jnp.float32)
+    assert pol(y[jnp.array([ms.Y_ABS_ALPHA, ms.Y_MACH, ms.Y_H])]).dtype == jnp.float32
+
+
+# --------------------------------------------------------------- controller
+def test_autopilot_and_cost_equations():
+    ap = ms.ThreeLoopAutopilot()
+    y = jnp.array([30.0, 0.2, 800.0, 0.1, 0.05, 2.5, 6000.0])  # a_z, q, V, gamma, |alpha|, M, h
+    xc, r, K = jnp.array([0.3, 40.0]), jnp.array([50.0]), jnp.array([1.5, 0.1, 0.7])
+    np.testing.assert_array_equal(ap.xc0(r), [0.0, 0.0])
+    np.testing.assert_array_equal(ap.policy_inputs(0.0, xc, y, r), [0.05, 2.5, 6000.0])
+    dxc = ap.dynamics(0.0, xc, y, r, K)
+    np.testing.assert_allclose(dxc[0], 1.5 * (50 - 30) + 0.2 + (50 + 9.8 * np.cos(0.1)) / 800, rtol=1e-14)
+    np.testing.assert_allclose(dxc[1], (50 - 40) / 0.2, rtol=1e-14)
+    u = ap.control(0.0, xc, y, r, K)
+    assert u.shape == (1,)
+    np.testing.assert_allclose(u[0], 0.1 * 0.3 + 0.7 * 0.2, rtol=1e-14)
+    x = jnp.array([6000.0, 800, -0.05, 0.2, 0.05, 0.01, 0.9])
+    L = ms.running_cost(0.0, x, xc, y, u, r)
+    expected = 100 * ((30 - 40) / 51) ** 2 + 0.01 * (0.17 / (5 * np.pi / 36)) ** 2 + 0.1 * (0.9 / 1.5) ** 2
+    np.testing.assert_allclose(L, expected, rtol=1e-14)
+    np.testing.assert_allclose(ms.reference_model_az(0.2, 10.0), 10 * (1 - np.exp(-1)), rtol=1e-14)
+
+
+def test_reference_model_closed_form(problem):
+    """a_z_ref(t) = a_z_cmd (1 - exp(-5 t)) along closed-loop simulations."""
+    pr = problem.with_(solver=dataclasses.replace(problem.solver, max_steps=20000))
+    ts = jnp.asarray(ms.save_times(pr))
+    assert ts.shape == (301,)
+    x0s, rs = pr.scenarios.arrays(jnp.float64)
+    for j in (0, 7):  # a_z_cmd = -100 and 75
+        sol = solve_forward(pr, pr.p0, x0s[j], rs[j], ts=ts, rtol=1e-9, atol=1e-12)
+        cmd = float(rs[j, 0])
+        az_ref = np.asarray(sol.ys[:301, pr.n_x + ms.XC_AZ_REF])
+        # observed: max error 1e-13
+        np.testing.assert_allclose(az_ref, cmd * (1 - np.exp(-5 * np.asarray(ts))), rtol=0, atol=1e-10 * abs(cmd))
+
+
+# ------------------------------------------------------------------ policy
+def test_parameter_counts(problem):
+    for case in ("base", "unscaled", "discrete"):
+        pol = ms.make_policy(case)
+        shapes = [s for _, s, _, _ in flat_layout(pol)]
+        assert shapes == [(10, 3), (10, 10), (3, 10), (10,), (10,), (3,)]
+        assert flat_layout(pol)[-1][3] == 183
+    assert problem.n_params == 183
+    assert ms.make_problem("unscaled").n_params == 183
+    p0 = np.asarray(problem.p0)
+    assert np.count_nonzero(p0) == 30 + 100 + 30  # Glorot weights, zero biases
+    lo, hi = np.array(ms.K_LB), np.array(ms.K_UB)
+    np.testing.assert_array_equal(ms.make_policy(init="zeros")(jnp.ones(3)), lo + 0.5 * (hi - lo))
+
+
+def _numpy_mlp(unscaled, x):
+    """The unscaled policy Normalised(MLP) evaluated in numpy."""
+    mlp = unscaled.inner
+    z = np.asarray(x) / np.array(ms.INPUT_SCALE)
+    for k, (W, b) in enumerate(zip(mlp.weights, mlp.biases)):
+        z = np.asarray(W) @ z + np.asarray(b)
+        if k < 2:
+            z = np.tanh(z)
+    return z
+
+
+def test_gains_strictly_inside_bounds_and_unscaled_raw_outputs():
+    rng = np.random.default_rng(3)
+    base, unscaled = ms.make_policy("base", seed=5), ms.make_policy("unscaled", seed=5)
+    lo, hi = np.array(ms.K_LB), np.array(ms.K_UB)
+    inputs = rng.uniform([0, 0, 0], [np.pi / 2, 5, 20000], size=(200, 3))
+    for x in inputs:
+        z = _numpy_mlp(unscaled, x)
+        raw = np.asarray(unscaled(jnp.asarray(x)))
+        np.testing.assert_allclose(raw, z, rtol=1e-12, atol=1e-14)
+        K = np.asarray(base(jnp.asarray(x)))
+        assert np.all(K > lo) and np.all(K < hi)
+        np.testing.assert_allclose(K, lo + (hi - lo) / (1 + np.exp(-z)), rtol=1e-12)
+    # random parameter vectors too (base case): always strictly inside
+    n = to_flat(base).size
+    for _ in range(20):
+        pol = from_flat(base, rng.normal(0.0, 1.0, n))
+        K = np.asarray(jax.vmap(pol)(jnp.asarray(inputs)))
+        assert np.all(K > lo) and np.all(K < hi)
+    # the unscaled network is unbounded: its raw outputs leave the box somewhere
+    big = from_flat(unscaled, rng.normal(0.0, 3.0, n))
+    raw = np.asarray(jax.vmap(big)(jnp.asarray(inputs)))
+    assert np.any(raw < lo) or np.any(raw > hi)
+
+
+def test_fixed_gain_policy():
+    pol = ms.fixed_gain_policy(1.5, 0.05, 0.8)
+    for x in (jnp.zeros(3), jnp.array([0.3, 3.0, 9000.0])):
+        np.testing.assert_array_equal(pol(x), [1.5, 0.05, 0.8])
+    pr = ms.make_problem(policy=pol)
+    assert pr.n_params == 3
+    np.testing.assert_array_equal(pr.p0, [1.5, 0.05, 0.8])
+
+
+# --------------------------------------------------------------- scenarios
+def test_scenario_grid_order():
+    sc = ms.scenario_grid()
+    assert len(sc) == 108 and sc.x0.shape == (108, 7) and sc.r.shape == (108, 1)
+    assert list(sc.labels) == ["h0", "V0", "az_cmd"]
+    for j, (h0, V0, az) in {0: (5000, 700, -100), 49: (6000, 900, 0), 107: (8000, 900, 100),
+                             1: (5000, 700, -75), 9: (5000, 800, -100), 27: (6000, 700, -100)}.items():  # fmt: skip
+        np.testing.assert_array_equal(sc.x0[j], [h0, V0, 0, 0, 0, 0, 0])
+        np.testing.assert_array_equal(sc.r[j], [az])
+        assert sc.point(j) == {"h0": h0, "V0": V0, "az_cmd": az}
+    assert sorted(set(sc.r[:, 0])) == list(np.arange(-100.0, 101.0, 25.0))
+
+
+# ----------------------------------------------------------------- problem
+def test_make_problem_settings(problem):
+    assert problem.t_span == (0.0, 3.0)
+    s = problem.solver
+    assert (s.solver, s.rtol, s.atol, s.save_dt, s.max_steps) == ("Tsit5", 1e-3, 1e-6, 0.01, ms.MAX_STEPS)
+    assert problem.cost.terminal is None and problem.cost.regulariser.weight == 1e-4
+    assert problem.failure_cost == ms.FAILURE_COST and np.isfinite(problem.failure_cost)
+    assert problem.valid == ms.valid_region()
+    np.testing.assert_array_equal(ms.make_problem("discrete").p0, problem.p0)
+    assert not np.array_equal(ms.make_problem(seed=1).p0, problem.p0)
+    with pytest.raises(ValueError, match="unknown missile case"):
+        ms.make_problem("nope")
+    # the regulariser over all 183 parameters, biases included
+    p = jnp.arange(183.0)
+    np.testing.assert_allclose(problem.cost.R(p), 1e-4 * float(jnp.sum(p**2)), rtol=1e-14)
+
+
+def test_valid_region():
+    v = ms.valid_region()
+    assert len(v.lower) == 7
+    healthy = jnp.array([5000.0, 700, 0.3, 2.0, 0.5, 0.5, 20.0])
+    assert bool(v.contains(healthy))
+    outside = [(0, 6e4), (0, -2e4), (1, 5.0), (1, 6e3), (2, 1.6), (2, -1.6), (3, 60.0), (3, -60.0),
+               (4, 11.0), (4, -11.0), (5, 2.1), (5, -2.1), (6, 2e3), (6, -2e3)]  # fmt: skip
+    for i, value in outside:
+        assert not bool(v.contains(healthy.at[i].set(value))), (ms.X_NAMES[i], value)
+
+
+def test_full_ensemble_cost_at_glorot_init(problem, interp_cost):
+    res = interp_cost
+    ps = res.per_scenario
+    assert np.isfinite(float(res.J)) and res.n_failed == 0
+    assert np.all(np.asarray(ps.status) == OK)
+    np.testing.assert_allclose(np.asarray(ps.t_end), 3.0)
+    cost = np.asarray(ps.cost)
+    # observed: J = 275.52, per-scenario costs 47.4 ... 1189.4
+    assert 100 < float(res.J) < 500
+    assert cost.min() > 0 and cost.max() < problem.failure_cost / 5
+    steps = np.asarray(ps.fwd_accepted) + np.asarray(ps.fwd_rejected)
+    assert steps.max() < problem.solver.max_steps / 4  # observed <= 317
+
+
+def test_interpolating_vs_direct_full_ensemble(problem, interp_cost, interp_grad):
+    direct = Ensemble(problem, Direct())(problem.p0)
+    assert direct.n_failed == 0 and interp_grad.n_failed == 0
+    np.testing.assert_allclose(float(interp_grad.J), float(direct.J), rtol=1e-12)
+    np.testing.assert_allclose(float(interp_grad.J), float(interp_cost.J), rtol=1e-12)
+    gi, gd = np.asarray(interp_grad.grad), np.asarray(direct.grad)
+    rel = np.linalg.norm(gi - gd) / np.linalg.norm(gd)
+    assert rel < 1e-2  # observed 2.4e-3 (both carry O(rtol = 1e-3) discretisation error)
+    bwd = np.asarray(interp_grad.per_scenario.bwd_accepted) + np.asarray(interp_grad.per_scenario.bwd_rejected)
+    assert bwd.max() < problem.solver.max_steps / 4  # observed <= 199
+
+
+def test_interpolating_vs_finite_differences(problem):
+    """Directional derivatives on 3 scenarios at rtol 1e-10 against a 4th-order central difference."""
+    pr = problem.with_(
+        scenarios=problem.scenarios.subset([0, 49, 89]),
+        solver=SolverSettings(rtol=1e-10, atol=1e-12, save_dt=0.01, max_steps=20000),
+        cost=Cost(ms.running_cost),  # no regulariser: compare the simulated part only
+    )
+    ens = Ensemble(pr, Interpolating())
+    res = ens(pr.p0)
+    assert res.n_failed == 0
+    g = np.asarray(res.grad)
+    J = lambda p: float(ens.cost(p).J)  # noqa: E731
+    rng = np.random.default_rng(1)
+    eps = 3e-3
+    for _ in range(3):
+        v = rng.standard_normal(pr.n_params)
+        v /= np.linalg.norm(v)
+        fd = (8 * (J(pr.p0 + eps * v) - J(pr.p0 - eps * v)) - (J(pr.p0 + 2 * eps * v) - J(pr.p0 - 2 * eps * v))) / (
+            12 * eps
+        )
+        # observed relative errors 1e-8 ... 3e-8
+        np.testing.assert_allclose(g @ v, fd, rtol=1e-6)
+
+
+def test_fixed_gains_healthy_and_divergence_penalised(fixed_gain_ensemble):
+    ens = fixed_gain_ensemble
+    for gains in ([1.0, 0.05, 1.0], [0.3, 0.2, 1.0], [0.1, 0.2, 0.3]):
+        res = ens.cost(jnp.array(gains))
+        assert res.n_failed == 0, gains  # sensible fixed gains never trip the valid region
+        assert float(jnp.max(res.per_scenario.cost)) < ens.problem.failure_cost / 10  # observed <= 260
+    bad = ens.cost(jnp.array([1.0, -0.05, 1.0]))  # wrong-signed integral gain: every scenario diverges
+    ps = bad.per_scenario
+    assert bad.n_failed == 108 and np.all(np.asarray(ps.status) == LEFT_VALID_REGION)
+    np.testing.assert_array_equal(np.asarray(ps.cost), ms.FAILURE_COST)
+    assert np.all(np.asarray(ps.t_end) < 3.0)
+    np.testing.assert_allclose(float(bad.J), ms.FAILURE_COST + 1e-4 * (1 + 0.05**2 + 1), rtol=1e-12)
+
+
+def test_float32_ensemble_in_a_float32_process():
+    """With x64 off (a fresh process), the float32 problem runs in float32 and matches float64."""
+    code = textwrap.dedent(
+        """
+        import jax, jax.numpy as jnp, numpy as np
+        from ctpg.ensemble import Ensemble
+        from ctpg.gradients import Interpolating
+        from ctpg.systems import missile as ms
+        sc = ms.scenario_grid(h0=(5000, 8000), V0=(700, 900), az_cmd=(-100, 0, 50))
+        pr = ms.make_problem(dtype=jnp.float32, scenarios=sc)
+        r = Ensemble(pr, Interpolating()).cost(pr.p0)
+        print(pr.p0.dtype, r.J.dtype, r.n_failed, float(r.J))
+        """
+    )
+    env = dict(os.environ, JAX_ENABLE_X64="0", JAX_PLATFORMS="cpu")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    p_dtype, j_dtype, n_failed, J32 = out.stdout.split()[-4:]
+    assert (p_dtype, j_dtype, n_failed) == ("float32", "float32", "0")
+    pr64 = ms.make_problem(scenarios=ms.scenario_grid(h0=(5000, 8000), V0=(700, 900), az_cmd=(-100, 0, 50)))
+    p32 = ms.make_problem(dtype=jnp.float32).p0  # float32 Glorot draws differ from float64 ones
+    J64 = float(Ensemble(pr64, Interpolating()).cost(jnp.asarray(p32, jnp.float64)).J)
+    np.testing.assert_allclose(float(J32), J64, rtol=1e-4)
