@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
@@ -109,7 +110,7 @@ def test_learning_curves_several_cases(tmp_path):
     }
     read_png(figures.learning_curves(curves, tmp_path / "lc3.png"))
     bad = records(3, 2)
-    bad[2] = Record(**{**bad[2].__dict__, "J": float("inf")})  # non-finite J is skipped on the log axis
+    bad[2] = dataclasses.replace(bad[2], J=float("inf"))  # non-finite J is skipped on the log axis
     read_png(figures.learning_curves({"a": bad}, tmp_path / "lc_inf.png"))
     with pytest.raises(ValueError):
         figures.learning_curves({}, tmp_path / "none.png")
@@ -118,7 +119,7 @@ def test_learning_curves_several_cases(tmp_path):
 def test_missile_time_histories(traj, tmp_path):
     paths = figures.missile_time_histories(traj, tmp_path / "hist", prefix="base_")
     names = [p.name for p in paths]
-    assert names == ["base_output_history.png", "base_input_history.png", "base_state_history.png", "base_gain_history.png"]
+    assert names == [f"base_{k}_history.png" for k in ("output", "input", "state", "gain")]
     for p in paths:
         read_png(p)
     # explicit commands, (N,) and wrong shape

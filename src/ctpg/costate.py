@@ -21,7 +21,13 @@ Three ways to get ``s(t)`` during the backward solve:
 - :func:`interpolating_backward` (Algorithm 1): ``w = [lambda; mu]`` with
   ``mu' = -(lambda^T F_p + L_p)``, ``mu(t_f) = 0``, so ``mu(t_0) = int (...) dt``;
   ``s(t)`` from the forward solve's dense interpolant; error control on
-  ``lambda`` only (``mu`` is excluded from the error norm).
+  ``lambda`` only (``mu`` is excluded from the error norm). Because ``mu`` does
+  not enter the error norm, the backward steps are set by ``lambda`` alone; the
+  default (``mu="steps"``) therefore solves ``lambda`` and integrates ``mu`` on
+  exactly those steps with 3-point Gauss-Legendre over the dense interpolants
+  (:func:`step_quadrature`), which avoids carrying ``dim(p)`` extra states
+  through every Runge-Kutta stage (about 8x cheaper on the missile problem).
+  ``mu="ode"`` keeps ``mu`` in the ODE state, Algorithm 1 to the letter.
 - :func:`costate_backward` + :func:`gradient_quadrature`: ``lambda`` alone
   (dense), then ``mu`` as a separate adaptive quadrature over both interpolants.
 - :func:`backsolve_backward` (Chen et al. 2018): ``s`` re-integrated backwards
@@ -89,18 +95,85 @@ def _ok(sol: dfx.Solution) -> Array:
     return sol.result == dfx.RESULTS.successful
 
 
+# 3-point Gauss-Legendre rule on [0, 1]: exact for polynomials of degree <= 5.
+_GL_NODES = (0.5 - 0.1 * 15**0.5, 0.5, 0.5 + 0.1 * 15**0.5)
+_GL_WEIGHTS = (5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0)
+
+
+def _interval(interp: dfx.DenseInterpolation, t: Array) -> Array:
+    """Index of the step of a dense solution containing ``t`` (unrolled binary search)."""
+    tt = t * interp.direction
+    i = jnp.searchsorted(interp.ts, tt, side="left", method="scan_unrolled") - 1
+    return jnp.clip(i, 0, jnp.maximum(interp.ts_size - 2, 0))
+
+
+def _local_evaluate(interp: dfx.DenseInterpolation, index: Array, t: Array) -> Array:
+    """Evaluate a dense solution at ``t`` on its step ``index`` (no search, no bounds check)."""
+    infos = jax.tree_util.tree_map(lambda a: a[index], interp.infos)
+    local = interp.interpolation_cls(t0=interp.ts[index], t1=interp.ts[index + 1], **infos)
+    return local.evaluate(t * interp.direction)
+
+
+def dense_state(sol: dfx.Solution, t: Array) -> Array:
+    """``sol``'s dense interpolant at ``t``: like ``sol.evaluate(t)``, but with an unrolled
+    search and no out-of-bounds handling (``t`` always lies in the solve's span here),
+    which is several times cheaper inside a vmapped backward solve."""
+    interp = sol.interpolation
+    return _local_evaluate(interp, _interval(interp, t), t)
+
+
+def step_quadrature(problem: Problem, fwd: dfx.Solution, bwd: dfx.Solution, p: Array, r: Array) -> Array:
+    """``int_{t_0}^{t_f} (L_p + lambda^T F_p) dt`` on the backward solve's own steps.
+
+    On each accepted step ``[b, a]`` of the costate solve, 3-point Gauss-Legendre
+    with ``lambda`` from the backward and ``s`` from the forward dense interpolant.
+    A loop over the steps (its length differs per scenario; under ``vmap`` it runs
+    to the longest).
+    """
+    n_s = problem.n_s
+    bi = bwd.interpolation
+    ts = bi.ts * bi.direction  # stored in the solve's own (reversed) time
+    n_steps = jnp.maximum(bi.ts_size - 1, 0)
+
+    def body(k: Array, mu: Array) -> Array:
+        a, b = ts[k], ts[k + 1]
+        h = a - b  # > 0: the step runs from a down to b
+        for c, w in zip(_GL_NODES, _GL_WEIGHTS):
+            t = a - c * h
+            s = dense_state(fwd, t)[:n_s]
+            _, _, gp = adjoint_products(problem, t, s, p, r, _local_evaluate(bi, k, t))
+            mu = mu + (w * h) * gp
+        return mu
+
+    return jax.lax.fori_loop(0, n_steps, body, jnp.zeros_like(p))
+
+
 def interpolating_backward(
-    problem: Problem, fwd: dfx.Solution, p: Array, r: Array, t_start: Array, rtol: float, atol: float
+    problem: Problem,
+    fwd: dfx.Solution,
+    p: Array,
+    r: Array,
+    t_start: Array,
+    rtol: float,
+    atol: float,
+    mu: str = "steps",
 ) -> tuple[Array, Array, tuple[Array, Array]]:
     """Algorithm 1's backward pass on the dense forward solution ``fwd``.
 
     Returns ``(int (L_p + lambda^T F_p) dt, ok, (accepted, rejected))``.
+    ``mu="steps"``: ``lambda`` solved (dense), ``mu`` by :func:`step_quadrature`;
+    ``mu="ode"``: ``w = [lambda; mu]`` solved together.
     """
     n_s = problem.n_s
+    if mu == "steps":
+        bwd = costate_backward(problem, fwd, p, r, t_start, rtol, atol)
+        return step_quadrature(problem, fwd, bwd, p, r), _ok(bwd), _stats(bwd)
+    if mu != "ode":
+        raise ValueError(f"interpolating: mu must be 'steps' or 'ode', got {mu!r}")
 
     def field(t: Array, w: tuple[Array, Array], args: object) -> tuple[Array, Array]:
         lam, _ = w
-        s = fwd.evaluate(t)[:n_s]  # one interpolant evaluation per stage
+        s = dense_state(fwd, t)[:n_s]  # one interpolant evaluation per stage
         _, gs, gp = adjoint_products(problem, t, s, p, r, lam)
         return -gs, -gp
 
@@ -118,7 +191,7 @@ def costate_backward(
     n_s = problem.n_s
 
     def field(t: Array, lam: Array, args: object) -> Array:
-        s = fwd.evaluate(t)[:n_s]
+        s = dense_state(fwd, t)[:n_s]
         _, gs, _ = adjoint_products(problem, t, s, p, r, lam)
         return -gs
 
@@ -144,8 +217,8 @@ def gradient_quadrature(
     n_s = problem.n_s
 
     def field(t: Array, mu: Array, args: object) -> Array:
-        s = fwd.evaluate(t)[:n_s]
-        lam = bwd.evaluate(t)
+        s = dense_state(fwd, t)[:n_s]
+        lam = dense_state(bwd, t)
         _, _, gp = adjoint_products(problem, t, s, p, r, lam)
         return -gp
 

@@ -39,7 +39,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.cm import ScalarMappable
-from matplotlib.colors import BoundaryNorm, Colormap, ListedColormap, Normalize
+from matplotlib.colors import BoundaryNorm, ListedColormap, Normalize
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
@@ -126,38 +126,50 @@ def _commands(traj: Trajectories, az_cmd: np.ndarray | None) -> tuple[np.ndarray
     return np.nan_to_num(cmd, nan=0.0), hist
 
 
-def _command_colours(cmd: np.ndarray) -> tuple[np.ndarray, ScalarMappable]:
-    """Colours for the scenarios' commands and the mappable for one shared colour bar.
+def _darkened(rgba: np.ndarray, max_luminance: float = 0.62) -> np.ndarray:
+    """Scale down pale colours (the centre of a diverging map) so thin lines stay visible on white."""
+    rgba = np.array(rgba, float)
+    lum = rgba[..., :3] @ np.array([0.299, 0.587, 0.114])
+    scale = np.minimum(1.0, max_luminance / np.maximum(lum, 1e-12))
+    rgba[..., :3] *= scale[..., None]
+    return rgba
+
+
+def _command_colours(cmd: np.ndarray) -> tuple[np.ndarray, ScalarMappable | None, np.ndarray | None]:
+    """Colours for the scenarios' commands, the mappable for one shared colour bar and its ticks.
 
     A few distinct commands (the paper's grid has nine) get a discrete colour bar
-    with a tick per command; otherwise a continuous one.
+    with a tick per command; more get a continuous one; a single command gets one
+    plain colour and no colour bar (``None``).
     """
     cmd = np.asarray(cmd, float)
     levels = np.unique(np.round(cmd, 9))
-    base: Colormap = matplotlib.colormaps[_CMAP]
-    if 1 < levels.size <= 15:
+    if levels.size <= 1:
+        return np.tile(matplotlib.colors.to_rgba("C0"), (cmd.size, 1)), None, None
+    base = _darkened(matplotlib.colormaps[_CMAP](np.linspace(0.0, 1.0, 256)))
+    ticks: np.ndarray | None
+    if levels.size <= 15:
         mids = (levels[1:] + levels[:-1]) / 2
         bounds = np.concatenate([[2 * levels[0] - mids[0]], mids, [2 * levels[-1] - mids[-1]]])
-        cmap = ListedColormap(base(np.linspace(0.0, 1.0, levels.size)))
+        cmap = ListedColormap(base[np.round(np.linspace(0, 255, levels.size)).astype(int)])
         norm: Normalize = BoundaryNorm(bounds, cmap.N)
-        sm = ScalarMappable(norm=norm, cmap=cmap)
-        sm.set_array(levels)
-        sm.ticks = levels  # type: ignore[attr-defined]
+        ticks = levels
     else:
-        lo, hi = (float(cmd.min()), float(cmd.max())) if cmd.size else (0.0, 1.0)
-        if hi <= lo:
-            lo, hi = lo - 1.0, hi + 1.0
-        norm = Normalize(lo, hi)
-        sm = ScalarMappable(norm=norm, cmap=base)
-        sm.set_array(cmd)
-        sm.ticks = None  # type: ignore[attr-defined]
-    colours = sm.to_rgba(cmd)
-    return colours, sm
+        cmap = ListedColormap(base)
+        norm = Normalize(float(levels[0]), float(levels[-1]))
+        ticks = None
+    sm = ScalarMappable(norm=norm, cmap=cmap)
+    sm.set_array(levels)
+    return sm.to_rgba(cmd), sm, ticks
 
 
-def _colourbar(fig: Figure, sm: ScalarMappable, axes: Sequence[Axes] | np.ndarray) -> None:
+def _colourbar(
+    fig: Figure, sm: ScalarMappable | None, ticks: np.ndarray | None, axes: Sequence[Axes] | np.ndarray
+) -> None:
+    """One colour bar of the commands for all ``axes`` (none for a single command)."""
+    if sm is None:
+        return
     cb = fig.colorbar(sm, ax=list(np.ravel(axes)), shrink=0.9, pad=0.02, aspect=30)
-    ticks = getattr(sm, "ticks", None)
     if ticks is not None:
         cb.set_ticks(ticks)
         cb.set_ticklabels([f"{v:g}" for v in ticks])
@@ -232,7 +244,7 @@ def learning_curves(
         it = np.array([float(_field(r, "iteration")) for r in records])
         J = np.array([float(_field(r, "J")) for r in records])
         phase = np.array([str(_field(r, "phase")) for r in records])
-        failed = np.array([int(_field(r, "n_failed")) for r in records]) > 0
+        failed = np.array([int(float(_field(r, "n_failed"))) for r in records]) > 0
         order = np.argsort(it, kind="stable")
         it, J, phase, failed = it[order], J[order], phase[order], failed[order]
         ok = np.isfinite(J) & (J > 0)
@@ -301,11 +313,13 @@ def missile_time_histories(
     t = np.asarray(traj.t, float)
     N = traj.x.shape[0]
     cmd, cmd_hist = _commands(traj, az_cmd)
-    colours, sm = _command_colours(cmd)
+    colours, sm, ticks = _command_colours(cmd)
     last = _last_valid_index(traj)
     stopped = _stopped(traj)
     n_stop = int(stopped.sum())
-    count = f"{N} scenarios" + (f", {n_stop} stopped early" if n_stop else "")
+    count = f"{N} scenario{'s' if N != 1 else ''}" + (f", {n_stop} stopped early" if n_stop else "")
+    if sm is None and N:
+        count += f", $a_{{z,\\mathrm{{cmd}}}}$ = {cmd[0]:g} m/s$^2$"
     paths: list[Path] = []
 
     # a_z with commands (dashed) and reference model (dotted), one line per distinct command.
@@ -329,7 +343,7 @@ def missile_time_histories(
     ax.set_xlim(t[0], t[-1])
     ax.grid(True, alpha=0.4)
     ax.legend(handles=handles, loc="best", fontsize=9, framealpha=0.9)
-    _colourbar(fig, sm, [ax])
+    _colourbar(fig, sm, ticks, [ax])
     paths.append(_save(fig, out / f"{prefix}output_history.png", dpi))
 
     # delta_c
@@ -343,7 +357,7 @@ def missile_time_histories(
     ax.grid(True, alpha=0.4)
     if n_stop:
         ax.legend(handles=[_stopped_handle()], loc="best", fontsize=9)
-    _colourbar(fig, sm, [ax])
+    _colourbar(fig, sm, ticks, [ax])
     paths.append(_save(fig, out / f"{prefix}input_history.png", dpi))
 
     # states
@@ -368,7 +382,7 @@ def missile_time_histories(
     if n_stop:
         axes[0, 0].legend(handles=[_stopped_handle()], loc="best", fontsize=8)
     fig.suptitle(f"State history ({count})")
-    _colourbar(fig, sm, axes)
+    _colourbar(fig, sm, ticks, axes)
     paths.append(_save(fig, out / f"{prefix}state_history.png", dpi))
 
     # gains
@@ -384,7 +398,7 @@ def missile_time_histories(
     if n_stop:
         axes[0].legend(handles=[_stopped_handle()], loc="best", fontsize=8)
     fig.suptitle(f"Gain history ({count})")
-    _colourbar(fig, sm, axes)
+    _colourbar(fig, sm, ticks, axes)
     paths.append(_save(fig, out / f"{prefix}gain_history.png", dpi))
     return paths
 
@@ -461,7 +475,7 @@ def gain_surfaces(
         ax.set_ylabel("M [-]", labelpad=6)
         ax.set_zlabel(f"gain {name} [-]", labelpad=10)
         ax.tick_params(labelsize=8, pad=1)
-        ax.view_init(elev=28, azim=-55)
+        ax.view_init(elev=38, azim=-55)
         ax.set_box_aspect(None, zoom=0.88)
     fig.suptitle(title or f"Gain surfaces at h = {data.h:g} m", fontsize=13, y=0.99)
     fig.subplots_adjust(left=0.0, right=0.96, bottom=0.0, top=0.98, wspace=0.12)
@@ -469,6 +483,12 @@ def gain_surfaces(
 
 
 # --------------------------------------------------------- single scenario
+def _headroom(ax: Axes, frac: float = 0.22) -> None:
+    """Extend the y-range upwards by ``frac`` so a legend on top does not hide the data."""
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo, hi + frac * (hi - lo))
+
+
 def single_simulation_plot(
     traj: Trajectories,
     j: int,
@@ -502,7 +522,8 @@ def single_simulation_plot(
     az = np.asarray(traj.y, float)[j, :, _Y_AZ]
     ax.plot(t, az, color="C0", lw=1.5, label=r"$a_z$")
     ax.plot(t, cmd, color="C3", ls="--", lw=1.2, label=r"$a_{z,\mathrm{cmd}}$")
-    ax.plot(t, np.asarray(traj.xc, float)[j, :, _XC_AZ_REF], color="black", ls=":", lw=1.2, label=r"$a_{z,\mathrm{ref}}$")
+    ref = np.asarray(traj.xc, float)[j, :, _XC_AZ_REF]
+    ax.plot(t, ref, color="black", ls=":", lw=1.2, label=r"$a_{z,\mathrm{ref}}$")
     stop_mark(ax, az)
     ax.set_ylabel(r"$a_z$ [m/s$^2$]")
     ax.set_title("normal acceleration")
@@ -535,7 +556,9 @@ def single_simulation_plot(
         lines += ax2.plot(t, K[:, 1], color="C1", lw=1.5, ls="--", label=_GAIN_LABELS[1] + " (right axis)")
         ax2.set_ylabel(r"$K_I$ [-]", color="C1")
         ax2.tick_params(axis="y", colors="C1")
-    ax.legend(handles=lines, loc="best", fontsize=9, framealpha=0.9)
+        _headroom(ax2)
+    _headroom(ax)
+    ax.legend(handles=lines, loc="upper center", ncol=len(lines), fontsize=9, framealpha=0.9)
 
     for ax in axes.ravel():
         ax.grid(True, alpha=0.4)

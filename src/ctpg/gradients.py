@@ -75,17 +75,28 @@ def _backward_start(problem: Problem, status: Array, dtype: jnp.dtype) -> Array:
 
 @dataclasses.dataclass(frozen=True)
 class Interpolating(GradientMethod):
-    """Interpolating adjoint (paper, Algorithm 1). Backward tolerances default to the forward ones."""
+    """Interpolating adjoint (paper, Algorithm 1). Backward tolerances default to the forward ones.
+
+    ``mu="steps"`` (default) integrates ``dJ/dp`` on the costate solve's own steps
+    (Gauss-Legendre, see :func:`ctpg.costate.step_quadrature`); ``mu="ode"`` carries
+    it in the backward ODE state, Algorithm 1 literally. Both use the same steps,
+    since the error control sees ``lambda`` only.
+    """
 
     name: ClassVar[str] = "interpolating"
     rtol: float | None = None
     atol: float | None = None
+    mu: str = "steps"
+
+    def __post_init__(self) -> None:
+        if self.mu not in ("steps", "ode"):
+            raise ValueError(f"interpolating: mu must be 'steps' or 'ode', got {self.mu!r}")
 
     def value_and_grad(self, problem: Problem, p: Array, x0: Array, r: Array) -> ScenarioResult:
         fwd = self._forward(problem, p, x0, r, dense=True)
         J, status = final_cost(problem, fwd, r), status_of(fwd)
         g, ok, stats = interpolating_backward(
-            problem, fwd, p, r, _backward_start(problem, status, p.dtype), *self._tolerances(problem, self.rtol, self.atol)
+            problem, fwd, p, r, _backward_start(problem, status, p.dtype), *self._tolerances(problem, self.rtol, self.atol), mu=self.mu
         )
         status = jnp.where((status == OK) & ~ok, BACKWARD_FAILED, status)
         return finalise(problem, J, g, status, fwd, stats)
