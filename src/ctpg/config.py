@@ -143,8 +143,11 @@ class AdamSection:
     b2: float = 0.999
     eps: float = 1e-8
     iterations: int = 1000
+    max_backtracks: int = 1  # halvings of a step that adds failed scenarios
 
     def check(self) -> None:
+        if self.max_backtracks < 0:
+            raise ConfigError(f"adam.max_backtracks: must be >= 0, got {self.max_backtracks}")
         _positive("adam.learning_rate", self.learning_rate)
         _positive("adam.eps", self.eps)
         for key in ("b1", "b2"):

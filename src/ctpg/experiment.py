@@ -86,7 +86,8 @@ def build(cfg: ExperimentConfig, *, method: str | None = None, init: str | None 
     a, b = cfg.adam, cfg.bfgs
     phases: list[Adam | BFGS] = []
     if a.iterations > 0:
-        phases.append(Adam(learning_rate=a.learning_rate, b1=a.b1, b2=a.b2, eps=a.eps, iterations=a.iterations))
+        phases.append(Adam(learning_rate=a.learning_rate, b1=a.b1, b2=a.b2, eps=a.eps, iterations=a.iterations,
+                           max_backtracks=a.max_backtracks))
     if b.iterations > 0:
         phases.append(BFGS(iterations=b.iterations, initial_step_norm=b.initial_step_norm, gtol=b.gtol, ftol=b.ftol, patience=b.patience))
     return Built(problem, grad, phases)

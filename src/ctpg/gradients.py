@@ -183,7 +183,9 @@ class Euler(Direct):
             raise ValueError(f"euler: dt must be positive, got {self.dt!r}")
 
     def _forward(self, problem: Problem, p: Array, x0: Array, r: Array, dense: bool = False) -> dfx.Solution:
-        return solve_forward(problem, p, x0, r, solver="Euler", dt=self.dt)
+        # The step count is known, so store every step for the reverse pass (no recomputation).
+        n = int(round((problem.t_span[1] - problem.t_span[0]) / self.dt)) + 1
+        return solve_forward(problem, p, x0, r, solver="Euler", dt=self.dt, adjoint=dfx.RecursiveCheckpointAdjoint(checkpoints=n))
 
 
 METHODS: dict[str, type[GradientMethod]] = {

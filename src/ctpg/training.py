@@ -81,7 +81,7 @@ class Adam:
     b2: float = 0.999
     eps: float = 1e-8
     iterations: int = 1000
-    max_backtracks: int = 3
+    max_backtracks: int = 1
     name: str = "adam"
 
     def __post_init__(self) -> None:
