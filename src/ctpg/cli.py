@@ -107,7 +107,7 @@ def cmd_reproduce(args: argparse.Namespace) -> int:
     if args.bfgs_iters is not None:
         overrides["bfgs"] = {"iterations": args.bfgs_iters}
     table = experiment.reproduce(Path(args.out), cases=tuple(args.cases), overrides=overrides or None,
-                                 progress=not args.no_progress, resume=args.resume)
+                                 progress=not args.no_progress, resume=args.resume, config_file=args.config)
     print(table.read_text())
     return 0
 
@@ -178,6 +178,7 @@ def parser() -> argparse.ArgumentParser:
     p = sub.add_parser("reproduce", help="run the paper's three cases and write table.md")
     p.add_argument("--out", default="runs/reproduce", metavar="DIR", help="output folder (default runs/reproduce)")
     p.add_argument("--cases", nargs="+", default=["base", "unscaled", "discrete"], choices=["base", "unscaled", "discrete"])
+    p.add_argument("--config", metavar="FILE", help="TOML file merged over every case's config (e.g. a smaller grid)")
     p.add_argument("--adam-iters", type=int, metavar="N", help="override Adam iterations (default: paper, 1000)")
     p.add_argument("--bfgs-iters", type=int, metavar="N", help="override BFGS iterations (default: paper, 1000)")
     p.add_argument("--resume", action="store_true", help="continue interrupted cases")

@@ -362,7 +362,7 @@ def write_trajectory_csv(path: Path, traj: Any, lab: dict[str, np.ndarray]) -> N
 
 # ------------------------------------------------------------------- reproduce
 def reproduce(out: Path, *, cases: tuple[str, ...] = cfgmod.CASES, overrides: dict[str, dict[str, Any]] | None = None,
-              progress: bool = True, resume: bool = False) -> Path:
+              progress: bool = True, resume: bool = False, config_file: str | None = None) -> Path:
     """Run the paper's three cases (Table 3) and write ``table.md`` beside their run directories."""
     from ctpg import figures as fig
 
@@ -370,7 +370,7 @@ def reproduce(out: Path, *, cases: tuple[str, ...] = cfgmod.CASES, overrides: di
     out.mkdir(parents=True, exist_ok=True)
     summaries, histories = {}, {}
     for case in cases:
-        cfg = cfgmod.load(case)
+        cfg = cfgmod.load(case, config_file)
         if overrides:
             cfg = cfg.replace(**overrides)
         run = out / case

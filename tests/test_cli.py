@@ -1,0 +1,157 @@
+"""The command-line tool end to end, on a small scenario grid (2 scenarios) to stay quick."""
+
+import csv
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from ctpg import cli, rundir
+
+SMALL = """
+[scenarios]
+h0 = [5000.0]
+V0 = [800.0]
+az_cmd = [-50.0, 50.0]
+[output]
+checkpoint_every = 2
+"""
+ARTEFACTS = ["config.toml", "meta.json", "checkpoint.pkl", "params_final.npy", "params_best.npy", "params.json",
+             "history.csv", "summary.json"]
+FIGURES = ["learning_curve.png", "output_history.png", "input_history.png", "state_history.png",
+           "gain_history.png", "gain_surfaces.png"]
+
+
+@pytest.fixture(scope="module")
+def small_config(tmp_path_factory):
+    f = tmp_path_factory.mktemp("cfg") / "small.toml"
+    f.write_text(SMALL)
+    return str(f)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory, small_config):
+    out = tmp_path_factory.mktemp("runs") / "full"
+    rc = cli.main(["train", "missile", "--config", small_config, "--adam-iters", "4", "--bfgs-iters", "3",
+                   "--out", str(out), "--no-progress"])
+    assert rc == 0
+    return out
+
+
+def test_train_writes_every_artefact(trained):
+    for name in ARTEFACTS:
+        assert (trained / name).stat().st_size > 0, name
+    for name in FIGURES:
+        assert (trained / "figures" / name).stat().st_size > 10_000, name
+    summ = json.loads((trained / "summary.json").read_text())
+    for key in ("final_J", "best_J", "iterations", "total_wall_s", "per_iteration_s", "compile_s",
+                "iterations_with_failures", "failed_scenarios_total"):
+        assert key in summ, key
+    hist = rundir.read_history(trained / "history.csv")
+    assert len(hist) == summ["iterations"] >= 6 and hist[0].phase == "init"
+    assert {r.phase for r in hist} == {"init", "adam", "bfgs"}
+    assert summ["best_J"] <= hist[0].J
+    meta = json.loads((trained / "meta.json").read_text())
+    assert meta["packages"]["jax"] and "revision" in meta["git"]
+    assert "[scenarios]" in (trained / "config.toml").read_text()
+
+
+def test_interrupted_and_resumed_train_has_the_same_history(tmp_path, trained, small_config):
+    out = tmp_path / "resumed"
+    args = ["train", "missile", "--config", small_config, "--adam-iters", "4", "--bfgs-iters", "3", "--out", str(out), "--no-progress"]
+    assert cli.main(args + ["--stop-after", "3"]) == 0
+    assert len(rundir.read_history(out / "history.csv")) == 3
+    assert cli.main(["train", "missile", "--resume", "--out", str(out), "--no-progress"]) == 0
+    a = rundir.read_history(out / "history.csv")
+    b = rundir.read_history(trained / "history.csv")
+    assert [(r.phase, r.J, r.grad_norm, r.n_failed) for r in a] == [(r.phase, r.J, r.grad_norm, r.n_failed) for r in b]
+    np.testing.assert_array_equal(np.load(out / "params_final.npy"), np.load(trained / "params_final.npy"))
+    # a second train into the same directory is refused rather than overwriting it
+    assert cli.main(args) == 2
+
+
+def test_evaluate_json(capsys, small_config):
+    assert cli.main(["evaluate", "missile", "--config", small_config, "--seed", "3", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    for key in ("J", "grad_norm", "n_params", "n_failed", "method", "per_scenario"):
+        assert key in out
+    assert out["n_params"] == 183 and out["method"] == "interpolating" and out["n_failed"] == 0
+    assert [(s["h0"], s["V0"], s["az_cmd"]) for s in out["per_scenario"]] == [(5000.0, 800.0, -50.0), (5000.0, 800.0, 50.0)]
+    assert all(np.isfinite(s["cost"]) and not s["failed"] for s in out["per_scenario"])
+    mean_cost = np.mean([s["cost"] for s in out["per_scenario"]])
+    assert 0 < out["J"] - mean_cost < 0.01  # J = mean cost + R(p), R = 1e-4 ||p||^2 is small at Glorot init
+
+
+def test_evaluate_with_trained_params_and_other_method(capsys, trained, small_config):
+    assert cli.main(["evaluate", "missile", "--config", small_config, "--params", str(trained), "--method", "direct", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    summ = json.loads((trained / "summary.json").read_text())
+    assert out["method"] == "direct" and out["J"] == pytest.approx(summ["best_J"], rel=1e-9)
+
+
+def test_simulate_fixed_gains_json_csv_plot(capsys, tmp_path, small_config):
+    csv_path, png = tmp_path / "sim.csv", tmp_path / "sim.png"
+    rc = cli.main(["simulate", "missile", "--config", small_config, "--gains", "1.0,0.05,1.0", "--h0", "6000",
+                   "--V0", "800", "--az-cmd", "30", "--json", "--csv", str(csv_path), "--plot", str(png)])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    (s,) = out["per_scenario"]
+    assert (s["h0"], s["V0"], s["az_cmd"]) == (6000.0, 800.0, 30.0) and not s["failed"]
+    assert set(s["final_state"]) == {"h", "V", "alpha", "q", "theta", "delta", "delta_dot"}
+    assert s["final_state"]["alpha"] < 0  # positive a_z needs negative alpha
+    rows = list(csv.DictReader(open(csv_path)))
+    assert len(rows) == 301 and {"t", "h", "a_z", "a_z_ref", "delta_c", "K_A", "K_I", "K_R"} <= set(rows[0])
+    assert float(rows[-1]["K_A"]) == 1.0 and float(rows[-1]["a_z"]) == pytest.approx(30.0, abs=5.0)
+    assert png.stat().st_size > 10_000
+
+
+def test_simulate_all_scenarios_with_params(capsys, trained, small_config):
+    assert cli.main(["simulate", "missile", "--config", small_config, "--params", str(trained / "params_best.npy"), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["n_scenarios"] == 2 and all(np.isfinite(s["cost"]) for s in out["per_scenario"])
+
+
+def test_plot_regenerates_figures(trained, capsys):
+    for name in FIGURES:
+        (trained / "figures" / name).unlink()
+    assert cli.main(["plot", str(trained)]) == 0
+    assert all((trained / "figures" / n).exists() for n in FIGURES)
+
+
+def test_reproduce_writes_the_table(tmp_path, small_config, capsys):
+    rc = cli.main(["reproduce", "--out", str(tmp_path), "--config", small_config, "--adam-iters", "1", "--bfgs-iters", "1",
+                   "--no-progress"])
+    assert rc == 0
+    table = (tmp_path / "table.md").read_text()
+    for text in ("1.993292", "0.866841", "1.744865", "4.756", "10.137", "final cost J*", "time per iteration"):
+        assert text in table
+    assert (tmp_path / "learning_curves.png").stat().st_size > 10_000
+    assert (tmp_path / "base_gain_surfaces.png").exists()
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["evaluate", "missile", "--config", "/nonexistent.toml"], "config file not found"),
+        (["simulate", "missile", "--gains", "1,2,3", "--V0", "-5"], "--V0 must be positive"),
+        (["evaluate", "missile", "--params", "/nonexistent.npy"], "parameter file not found"),
+        (["train", "missile", "--resume"], "--resume needs --out"),
+    ],
+)
+def test_bad_input_gives_one_line_and_status_2(capsys, argv, message):
+    assert cli.main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+
+
+def test_bad_gains_rejected_by_the_parser(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["simulate", "missile", "--gains", "1,2"])
+    assert exc.value.code == 2 and "three numbers" in capsys.readouterr().err
+
+
+def test_console_script_is_installed():
+    res = subprocess.run([sys.executable, "-m", "ctpg.cli", "--help"], capture_output=True, text=True)
+    assert res.returncode == 0 and "train" in res.stdout and "reproduce" in res.stdout
