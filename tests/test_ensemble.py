@@ -84,3 +84,15 @@ def test_bad_parameters_are_refused(with_and_without):
         ens(np.zeros(3))
     with pytest.raises(ParameterError, match="non-finite entries at index \\[0\\]"):
         ens(np.array([np.nan]))
+
+
+def test_float32_problem_stays_float32_with_x64_enabled():
+    from ctpg.systems.linear import lqr_problem
+
+    kw = dict(A=[[0.0, 1.0], [-1.0, -0.5]], B=[[0.0], [1.0]], Q=np.eye(2), R=np.eye(1), S=np.eye(2), x0s=[[1.0, 0.0]])
+    p32 = lqr_problem(W0=jnp.array([[-0.5, -0.3]], jnp.float32), rtol=1e-4, atol=1e-6, **kw)
+    p64 = lqr_problem(W0=np.array([[-0.5, -0.3]]), rtol=1e-4, atol=1e-6, **kw)
+    r32, r64 = Ensemble(p32, get_method("interpolating"))(p32.p0), Ensemble(p64, get_method("interpolating"))(p64.p0)
+    assert r32.J.dtype == jnp.float32 and r32.grad.dtype == jnp.float32
+    assert float(r32.J) == pytest.approx(float(r64.J), rel=1e-4)
+    np.testing.assert_allclose(np.asarray(r32.grad), np.asarray(r64.grad), rtol=1e-3)

@@ -145,3 +145,17 @@ def test_unknown_method_is_refused():
         get_method("adjoint")
     with pytest.raises(ValueError, match="dt must be positive"):
         get_method("euler", dt=0.0)
+
+
+def test_interpolating_mu_in_the_ode_state_matches_the_step_quadrature(pendulum_tight, pendulum_p):
+    """Algorithm 1 literally (mu in the backward ODE state) against the default step quadrature."""
+    prob = pendulum_tight.problem
+    literal = Ensemble(prob, Interpolating(mu="ode"))(pendulum_p)
+    default = pendulum_tight["interpolating"](pendulum_p)
+    # same steps: the error norm sees lambda only in both
+    np.testing.assert_array_equal(np.asarray(literal.per_scenario.bwd_accepted), np.asarray(default.per_scenario.bwd_accepted))
+    g, g_ref = np.asarray(literal.grad), np.asarray(pendulum_tight["direct"](pendulum_p).grad)
+    assert np.linalg.norm(g - g_ref) / np.linalg.norm(g_ref) < 1e-9
+    assert np.linalg.norm(g - np.asarray(default.grad)) / np.linalg.norm(g) < 1e-9
+    with pytest.raises(ValueError, match="mu must be 'steps' or 'ode'"):
+        Interpolating(mu="rk")

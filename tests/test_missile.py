@@ -21,6 +21,7 @@ from ctpg.forward import LEFT_VALID_REGION, OK, solve_forward
 from ctpg.gradients import Direct, Interpolating
 from ctpg.policies import flat_layout, from_flat, to_flat
 from ctpg.problem import Cost, Plant, SolverSettings, Structure
+from ctpg.simulation import save_times
 from ctpg.systems import missile as ms
 
 assert jax.config.jax_enable_x64, "tests/conftest.py enables float64"
@@ -183,7 +184,7 @@ def test_autopilot_and_cost_equations():
 def test_reference_model_closed_form(problem):
     """a_z_ref(t) = a_z_cmd (1 - exp(-5 t)) along closed-loop simulations."""
     pr = problem.with_(solver=dataclasses.replace(problem.solver, max_steps=20000))
-    ts = jnp.asarray(ms.save_times(pr))
+    ts = jnp.asarray(save_times(pr))
     assert ts.shape == (301,)
     x0s, rs = pr.scenarios.arrays(jnp.float64)
     for j in (0, 7):  # a_z_cmd = -100 and 75

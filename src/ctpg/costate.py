@@ -76,7 +76,7 @@ def _backward_solve(
     return dfx.diffeqsolve(
         dfx.ODETerm(field),
         make_solver(problem.solver.solver),
-        t_start,
+        jnp.asarray(t_start, dtype),
         jnp.asarray(problem.t_span[0], dtype),
         None,
         w_f,

@@ -120,12 +120,13 @@ def solve_forward(
         step = dfx.ConstantStepSize()
         dt0 = dt
         max_steps = int(round((t1 - t0) / dt)) + 1
-    saveat = dfx.SaveAt(t1=True, dense=dense) if ts is None else dfx.SaveAt(ts=ts, t1=True, dense=dense)
+    saveat = dfx.SaveAt(t1=True, dense=dense) if ts is None else dfx.SaveAt(ts=jnp.asarray(ts, z0.dtype), t1=True, dense=dense)
+    dt0 = None if dt0 is None else jnp.asarray(dt0, z0.dtype)
     return dfx.diffeqsolve(
         augmented_field(problem),
         make_solver(solver or settings.solver),
-        t0,
-        t1,
+        jnp.asarray(t0, z0.dtype),  # typed times keep a float32 problem in float32
+        jnp.asarray(t1, z0.dtype),
         dt0,
         z0,
         args=(p, r),

@@ -50,8 +50,10 @@ class MLP(eqx.Module):
 
     ``widths = [n_in, h_1, ..., n_out]``; ``activations`` has one name per layer
     (``len(widths) - 1``), the last usually ``"linear"``.
-    Parameter layout (flat view): for each layer in order, ``W`` (row-major,
-    shape ``(n_out, n_in)``) then ``b``.
+    Parameter layout (flat view, pytree order): all weights first, layer by layer
+    (each ``W`` row-major, shape ``(n_out, n_in)``), then all biases, layer by layer.
+    The Glorot draws are made in the policy's dtype, so a seed gives different
+    (equally distributed) initial weights in float32 and float64 runs.
     """
 
     weights: list[Array]

@@ -454,10 +454,3 @@ def make_problem(
         valid=valid_region(),
         failure_cost=failure_cost,
     )
-
-
-def save_times(problem: Problem) -> np.ndarray:
-    """The saved time grid ``t_0, t_0 + save_dt, ..., t_f`` (301 points for the paper's setup)."""
-    t0, t1 = problem.t_span
-    n = int(round((t1 - t0) / problem.solver.save_dt)) + 1
-    return np.linspace(t0, t1, n)
