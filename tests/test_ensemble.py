@@ -16,7 +16,7 @@ PENALTY = 50.0
 REG = 0.1
 
 
-def blowup_problem(x0s):
+def blowup_problem(x0s, bound=1e3):
     """``x' = x^2 + u``, ``u = w x``: from x0 = 2 the state escapes in finite time."""
     plant = FunctionPlant(lambda t, x, u: x**2 + u, lambda t, x: x, n_x=1, n_u=1)
     return Problem(
@@ -27,7 +27,7 @@ def blowup_problem(x0s):
         Scenarios(np.array(x0s, float)[:, None], np.zeros((len(x0s), 1))),
         t_span=(0.0, 3.0),
         solver=SolverSettings(rtol=1e-8, atol=1e-10, max_steps=4096),
-        valid=StateBounds((-1e3,), (1e3,)),
+        valid=StateBounds((-bound,), (bound,)),
         failure_cost=PENALTY,
     )
 
@@ -96,3 +96,24 @@ def test_float32_problem_stays_float32_with_x64_enabled():
     assert r32.J.dtype == jnp.float32 and r32.grad.dtype == jnp.float32
     assert float(r32.J) == pytest.approx(float(r64.J), rel=1e-4)
     np.testing.assert_allclose(np.asarray(r32.grad), np.asarray(r64.grad), rtol=1e-3)
+
+
+def test_partial_failure_gradient_keeps_the_cost_up_to_the_cut_off():
+    """failure_gradient="partial": penalty + int_0^t_e L, with that integral's gradient (t_e held)."""
+    full = blowup_problem([0.2, 2.0, -0.5], bound=5.0).with_(failure_gradient="partial")
+    res = Ensemble(full, get_method("interpolating"))(full.p0)
+    ps = res.per_scenario
+    assert res.n_failed == 1 and int(ps.status[1]) == LEFT_VALID_REGION
+    t_e = float(ps.t_end[1])
+    assert float(ps.cost[1]) == pytest.approx(PENALTY + float(ps.raw_cost[1]), rel=1e-12)
+    # the same scenario integrated over [0, t_e] without a bound: its cost and gradient
+    cut = blowup_problem([2.0], bound=50.0).with_(t_span=(0.0, t_e))
+    ref = Ensemble(cut, get_method("interpolating"))(cut.p0).per_scenario
+    assert int(ref.status[0]) == OK
+    assert float(ps.raw_cost[1]) == pytest.approx(float(ref.cost[0]), rel=1e-6)
+    np.testing.assert_allclose(np.asarray(ps.grad[1]), np.asarray(ref.grad[0]), rtol=1e-5)
+    # the healthy scenarios are untouched by the mode
+    zero = Ensemble(blowup_problem([0.2, 2.0, -0.5], bound=5.0), get_method("interpolating"))(full.p0).per_scenario
+    np.testing.assert_allclose(np.asarray(ps.grad)[[0, 2]], np.asarray(zero.grad)[[0, 2]], rtol=1e-12)
+    with pytest.raises(Exception, match="failure_gradient must be 'zero' or 'partial'"):
+        full.with_(failure_gradient="some")

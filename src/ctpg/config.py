@@ -95,8 +95,11 @@ class ScenariosSection:
 class CostSection:
     regulariser: float = 1e-4
     failure_cost: float = 0.0  # 0: the problem module's documented default
+    failure_gradient: str = "zero"  # or "partial" (see ctpg.problem.Problem)
 
     def check(self) -> None:
+        if self.failure_gradient not in ("zero", "partial"):
+            raise ConfigError(f"cost.failure_gradient: must be 'zero' or 'partial', got {self.failure_gradient!r}")
         if not (math.isfinite(self.regulariser) and self.regulariser >= 0):
             raise ConfigError(f"cost.regulariser: must be >= 0, got {self.regulariser!r}")
         if not (math.isfinite(self.failure_cost) and self.failure_cost >= 0):

@@ -43,7 +43,7 @@ import jax
 import jax.numpy as jnp
 import optimistix as optx
 
-from ctpg.forward import controller, make_solver
+from ctpg.forward import controller, make_solver, succeeded
 from ctpg.problem import Problem
 
 Array = jax.Array
@@ -56,9 +56,12 @@ def adjoint_products(problem: Problem, t: Array, s: Array, p: Array, r: Array, l
     return ds, gs, gp
 
 
-def terminal_costate(problem: Problem, sf: Array, r: Array) -> Array:
-    """``lambda(t_f) = (d phi / d s)^T`` at the final closed-loop state."""
-    return jax.grad(problem.terminal)(sf, r)
+def terminal_costate(problem: Problem, sf: Array, r: Array, weight: Array = 1.0) -> Array:
+    """``lambda(t_f) = weight (d phi / d s)^T`` at the final closed-loop state.
+
+    ``weight`` is 0 for a solve that stopped early (its cost has no terminal term).
+    """
+    return weight * jax.grad(problem.terminal)(sf, r)
 
 
 def _backward_solve(
@@ -92,7 +95,7 @@ def _stats(sol: dfx.Solution) -> tuple[Array, Array]:
 
 
 def _ok(sol: dfx.Solution) -> Array:
-    return sol.result == dfx.RESULTS.successful
+    return succeeded(sol)
 
 
 # 3-point Gauss-Legendre rule on [0, 1]: exact for polynomials of degree <= 5.
@@ -157,6 +160,7 @@ def interpolating_backward(
     rtol: float,
     atol: float,
     mu: str = "steps",
+    phi_weight: Array = 1.0,
 ) -> tuple[Array, Array, tuple[Array, Array]]:
     """Algorithm 1's backward pass on the dense forward solution ``fwd``.
 
@@ -166,7 +170,7 @@ def interpolating_backward(
     """
     n_s = problem.n_s
     if mu == "steps":
-        bwd = costate_backward(problem, fwd, p, r, t_start, rtol, atol)
+        bwd = costate_backward(problem, fwd, p, r, t_start, rtol, atol, phi_weight)
         return step_quadrature(problem, fwd, bwd, p, r), _ok(bwd), _stats(bwd)
     if mu != "ode":
         raise ValueError(f"interpolating: mu must be 'steps' or 'ode', got {mu!r}")
@@ -178,14 +182,15 @@ def interpolating_backward(
         return -gs, -gp
 
     sf = fwd.ys[-1][:n_s]
-    w_f = (terminal_costate(problem, sf, r), jnp.zeros_like(p))
+    w_f = (terminal_costate(problem, sf, r, phi_weight), jnp.zeros_like(p))
     sol = _backward_solve(problem, field, w_f, t_start, rtol, atol, norm=lambda w: optx.rms_norm(w[0]))
     mu0 = sol.ys[1][-1]
     return mu0, _ok(sol), _stats(sol)
 
 
 def costate_backward(
-    problem: Problem, fwd: dfx.Solution, p: Array, r: Array, t_start: Array, rtol: float, atol: float
+    problem: Problem, fwd: dfx.Solution, p: Array, r: Array, t_start: Array, rtol: float, atol: float,
+    phi_weight: Array = 1.0,
 ) -> dfx.Solution:
     """``lambda(t)`` alone, backwards on the dense forward solution, with dense output."""
     n_s = problem.n_s
@@ -195,7 +200,7 @@ def costate_backward(
         _, gs, _ = adjoint_products(problem, t, s, p, r, lam)
         return -gs
 
-    lam_f = terminal_costate(problem, fwd.ys[-1][:n_s], r)
+    lam_f = terminal_costate(problem, fwd.ys[-1][:n_s], r, phi_weight)
     return _backward_solve(problem, field, lam_f, t_start, rtol, atol, norm=optx.rms_norm, dense=True)
 
 
@@ -227,7 +232,8 @@ def gradient_quadrature(
 
 
 def backsolve_backward(
-    problem: Problem, sf: Array, p: Array, r: Array, t_start: Array, rtol: float, atol: float
+    problem: Problem, sf: Array, p: Array, r: Array, t_start: Array, rtol: float, atol: float,
+    phi_weight: Array = 1.0,
 ) -> tuple[Array, Array, Array, tuple[Array, Array]]:
     """Backsolve adjoint: ``w = [s; lambda; mu]`` from ``[s(t_f); phi_s; 0]`` down to ``t_0``.
 
@@ -240,7 +246,7 @@ def backsolve_backward(
         ds, gs, gp = adjoint_products(problem, t, s, p, r, lam)
         return ds, -gs, -gp
 
-    w_f = (sf, terminal_costate(problem, sf, r), jnp.zeros_like(p))
+    w_f = (sf, terminal_costate(problem, sf, r, phi_weight), jnp.zeros_like(p))
     sol = _backward_solve(
         problem, field, w_f, t_start, rtol, atol, norm=lambda w: optx.rms_norm((w[0], w[1]))
     )

@@ -80,6 +80,7 @@ def build(cfg: ExperimentConfig, *, method: str | None = None, init: str | None 
         t_span=(0.0, so.t_final),
         solver=dataclasses.replace(problem.solver, solver=so.name, save_dt=so.save_dt),
         cost=dataclasses.replace(problem.cost, regulariser=L2Regulariser(cfg.cost.regulariser) if cfg.cost.regulariser else None),
+        failure_gradient=cfg.cost.failure_gradient,
     )
     name = method or cfg.gradient.method
     grad = get_method(name, dt=cfg.gradient.euler_dt) if name == "euler" else get_method(name)

@@ -82,9 +82,20 @@ def validity_event(problem: Problem) -> dfx.Event:
     return dfx.Event(cond)
 
 
+def succeeded(sol: dfx.Solution) -> Array:
+    """True for a solve that reached its end time.
+
+    diffrax reports ``dt_min_reached`` when the step proposed *after* a final step
+    that was clipped to land on ``t1`` is tiny, though the solve is complete; that
+    counts as success here.
+    """
+    done = (sol.result == dfx.RESULTS.dt_min_reached) & (sol.ts[-1] == sol.t1)
+    return (sol.result == dfx.RESULTS.successful) | done
+
+
 def status_of(sol: dfx.Solution) -> Array:
     """Map a diffrax result to a ctpg status code."""
-    ok = sol.result == dfx.RESULTS.successful
+    ok = succeeded(sol)
     event = sol.result == dfx.RESULTS.event_occurred
     return jnp.where(ok, OK, jnp.where(event, LEFT_VALID_REGION, SOLVER_FAILED)).astype(jnp.int32)
 
@@ -140,9 +151,14 @@ def solve_forward(
 
 
 def final_cost(problem: Problem, sol: dfx.Solution, r: Array) -> Array:
-    """``J_j = int L dt + phi(s(t_f))`` from a forward solution."""
+    """``J_j = int L dt + phi(s(t_f))`` from a forward solution.
+
+    For a solve that stopped early the terminal cost is left out: the value is the
+    cost accumulated up to the stop (used by ``failure_gradient="partial"``).
+    """
     zf = sol.ys[-1]
-    return zf[-1] + problem.terminal(zf[:-1], r)
+    phi = problem.terminal(zf[:-1], r)
+    return zf[-1] + jnp.where(status_of(sol) == OK, phi, jnp.zeros_like(phi))
 
 
 class ScenarioResult(eqx.Module):
@@ -183,12 +199,20 @@ def finalise(
     status = jnp.where((status == OK) & ~jnp.isfinite(cost), NONFINITE_COST, status)
     status = jnp.where((status == OK) & ~jnp.all(jnp.isfinite(grad)), BACKWARD_FAILED, status)
     failed = status != OK
+    penalty = jnp.asarray(problem.failure_cost, cost.dtype)
+    pen_cost = jnp.full_like(cost, penalty)
+    pen_grad = jnp.zeros_like(grad)
+    if problem.failure_gradient == "partial":
+        # stopped by the validity event, with a finite partial cost and gradient: keep them
+        keep = (status == LEFT_VALID_REGION) & jnp.isfinite(cost) & jnp.all(jnp.isfinite(grad))
+        pen_cost = jnp.where(keep, penalty + cost, pen_cost)
+        pen_grad = jnp.where(keep, grad, pen_grad)
     zero = jnp.zeros((), jnp.int32)
     acc, rej = bwd_stats if bwd_stats is not None else (zero, zero)
     return ScenarioResult(
-        cost=jnp.where(failed, jnp.asarray(problem.failure_cost, cost.dtype), cost),
+        cost=jnp.where(failed, pen_cost, cost),
         raw_cost=cost,
-        grad=jnp.where(failed, jnp.zeros_like(grad), grad),
+        grad=jnp.where(failed, pen_grad, grad),
         status=status.astype(jnp.int32),
         t_end=jnp.asarray(fwd.ts[-1], cost.dtype),
         fwd_accepted=jnp.asarray(fwd.stats["num_accepted_steps"], jnp.int32),

@@ -34,12 +34,14 @@ import jax.numpy as jnp
 from ctpg.costate import backsolve_backward, costate_backward, gradient_quadrature, interpolating_backward
 from ctpg.forward import (
     BACKWARD_FAILED,
+    LEFT_VALID_REGION,
     OK,
     ScenarioResult,
     final_cost,
     finalise,
     solve_forward,
     status_of,
+    succeeded,
 )
 from ctpg.problem import Problem
 
@@ -67,10 +69,18 @@ class GradientMethod:
         return (problem.solver.rtol if rtol is None else rtol, problem.solver.atol if atol is None else atol)
 
 
-def _backward_start(problem: Problem, status: Array, dtype: jnp.dtype) -> Array:
-    """``t_f`` for a healthy forward solve; ``t_0`` (an empty backward solve) otherwise."""
-    t0, t1 = problem.t_span
-    return jnp.where(status == OK, jnp.asarray(t1, dtype), jnp.asarray(t0, dtype))
+def _backward_start(problem: Problem, status: Array, fwd: dfx.Solution, dtype: jnp.dtype) -> tuple[Array, Array]:
+    """Where the backward solve starts, and the weight of ``phi`` in ``lambda`` there.
+
+    ``t_f`` for a healthy forward solve; the cut-off time for a scenario stopped by
+    the validity event under ``failure_gradient="partial"`` (no terminal cost); else
+    ``t_0``, an empty backward solve (the scenario's gradient is zero anyway).
+    """
+    t0 = jnp.asarray(problem.t_span[0], dtype)
+    start = jnp.where(status == OK, jnp.asarray(problem.t_span[1], dtype), t0)
+    if problem.failure_gradient == "partial":
+        start = jnp.where(status == LEFT_VALID_REGION, jnp.asarray(fwd.ts[-1], dtype), start)
+    return start, (status == OK).astype(dtype)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,8 +105,9 @@ class Interpolating(GradientMethod):
     def value_and_grad(self, problem: Problem, p: Array, x0: Array, r: Array) -> ScenarioResult:
         fwd = self._forward(problem, p, x0, r, dense=True)
         J, status = final_cost(problem, fwd, r), status_of(fwd)
+        t_start, phi_w = _backward_start(problem, status, fwd, p.dtype)
         g, ok, stats = interpolating_backward(
-            problem, fwd, p, r, _backward_start(problem, status, p.dtype), *self._tolerances(problem, self.rtol, self.atol), mu=self.mu
+            problem, fwd, p, r, t_start, *self._tolerances(problem, self.rtol, self.atol), mu=self.mu, phi_weight=phi_w
         )
         status = jnp.where((status == OK) & ~ok, BACKWARD_FAILED, status)
         return finalise(problem, J, g, status, fwd, stats)
@@ -114,10 +125,10 @@ class Quadrature(GradientMethod):
         fwd = self._forward(problem, p, x0, r, dense=True)
         J, status = final_cost(problem, fwd, r), status_of(fwd)
         tol = self._tolerances(problem, self.rtol, self.atol)
-        t_start = _backward_start(problem, status, p.dtype)
-        bwd = costate_backward(problem, fwd, p, r, t_start, *tol)
+        t_start, phi_w = _backward_start(problem, status, fwd, p.dtype)
+        bwd = costate_backward(problem, fwd, p, r, t_start, *tol, phi_weight=phi_w)
         g, ok_q, (acc_q, rej_q) = gradient_quadrature(problem, fwd, bwd, p, r, t_start, *tol)
-        ok = (bwd.result == dfx.RESULTS.successful) & ok_q
+        ok = succeeded(bwd) & ok_q
         stats = (bwd.stats["num_accepted_steps"] + acc_q, bwd.stats["num_rejected_steps"] + rej_q)
         status = jnp.where((status == OK) & ~ok, BACKWARD_FAILED, status)
         return finalise(problem, J, g, status, fwd, stats)
@@ -139,13 +150,9 @@ class Backsolve(GradientMethod):
         fwd = self._forward(problem, p, x0, r)
         J, status = final_cost(problem, fwd, r), status_of(fwd)
         s0 = problem.s0(x0, r)
+        t_start, phi_w = _backward_start(problem, status, fwd, p.dtype)
         g, s_back, ok, stats = backsolve_backward(
-            problem,
-            fwd.ys[-1][: problem.n_s],
-            p,
-            r,
-            _backward_start(problem, status, p.dtype),
-            *self._tolerances(problem, self.rtol, self.atol),
+            problem, fwd.ys[-1][: problem.n_s], p, r, t_start, *self._tolerances(problem, self.rtol, self.atol), phi_weight=phi_w
         )
         err = jnp.max(jnp.abs(s_back - s0)) / jnp.maximum(1.0, jnp.max(jnp.abs(s0)))
         err = jnp.where(status == OK, err, jnp.zeros_like(err))

@@ -215,6 +215,13 @@ class Problem:
     failure_cost:
         the documented penalty a failed scenario contributes to the ensemble mean
         in place of its cost, with zero gradient.
+    failure_gradient:
+        ``"zero"`` (default): as above. ``"partial"``: a scenario stopped by the
+        validity event contributes ``failure_cost + int_{t_0}^{t_e} L dt`` (the
+        cost accumulated up to the cut-off time ``t_e``) and the gradient of that
+        integral, so that an ensemble whose scenarios mostly diverge (e.g. an
+        unbounded policy at initialisation) still gives the optimiser a direction.
+        Solver and backward failures keep a zero gradient in both modes.
     """
 
     plant: Any
@@ -227,6 +234,7 @@ class Problem:
     reference: Callable[[Array, Array], Array] = constant_reference
     valid: StateBounds | None = None
     failure_cost: float = 1e3
+    failure_gradient: str = "zero"
 
     def __post_init__(self) -> None:
         params, static = eqx.partition(self.policy, eqx.is_inexact_array)
@@ -304,6 +312,8 @@ class Problem:
             raise ProblemError(f"t_span must be finite with t_f > t_0, got {self.t_span!r}")
         if not (np.isfinite(self.failure_cost)):
             raise ProblemError(f"failure_cost must be finite, got {self.failure_cost!r}")
+        if self.failure_gradient not in ("zero", "partial"):
+            raise ProblemError(f"failure_gradient must be 'zero' or 'partial', got {self.failure_gradient!r}")
         if not isinstance(self.scenarios, Scenarios):
             raise ProblemError("scenarios must be a ctpg.scenarios.Scenarios")
         if len(self.scenarios) == 0:
