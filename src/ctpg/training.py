@@ -18,9 +18,12 @@ iteration boundary and resumed with an identical history.
   paper's "initial step norm" (spec: 1e-4). The update is written out here (not
   SciPy's ``minimize``) because ``minimize`` hides ``H`` between iterations,
   which makes checkpoint/resume impossible. Trial points with more failed
-  scenarios than the current iterate are rejected by the line search. It stops on
+  scenarios than the current iterate are rejected by the line search. Where the
+  Wolfe search fails (the adaptive solver's cost and the adjoint's gradient of the
+  continuous cost disagree slightly), Armijo backtracking on the cost is tried, then
+  both again along the restarted direction ``-H_0 g``. It stops on
   ``||g||_inf <= gtol``, on cost stagnation (relative decrease below ``ftol`` for
-  ``patience`` consecutive iterations), on a failed line search, or at the cap.
+  ``patience`` consecutive iterations), when no decrease can be found, or at the cap.
 """
 
 from __future__ import annotations
@@ -241,11 +244,8 @@ def _adam(phase: Adam, drv: _Driver) -> str:
 
 def _bfgs(phase: BFGS, drv: _Driver) -> str:
     st = drv.state
-    n = st.p.size
     if st.phase_state is None:
-        g0 = np.max(np.abs(st.ev.grad))
-        scale = phase.initial_step_norm / g0 if g0 > 0 else phase.initial_step_norm
-        st.phase_state = {"H": scale * np.eye(n), "f_old": st.ev.J + np.linalg.norm(st.ev.grad) / 2, "stall": 0}
+        st.phase_state = {"H": _scaled_identity(phase, st.ev.grad), "f_old": st.ev.J + np.linalg.norm(st.ev.grad) / 2, "stall": 0}
     cache: dict[bytes, Evaluation] = {}
 
     def ev_at(x: np.ndarray) -> Evaluation:
@@ -261,16 +261,7 @@ def _bfgs(phase: BFGS, drv: _Driver) -> str:
             return "gradient tolerance"
         H = ps["H"]
         cache[np.asarray(x, float).tobytes()] = ev
-        alpha = None
-        for attempt in range(2):
-            d = -H @ ev.grad
-            if attempt == 1 or not ev.grad @ d < 0:
-                # not a descent direction, or the search failed: restart from the scaled identity
-                H = (phase.initial_step_norm / max(np.max(np.abs(ev.grad)), 1e-300)) * np.eye(n)
-                d = -H @ ev.grad
-            alpha = _wolfe_search(phase, ev_at, x, d, ev, ps["f_old"])
-            if alpha is not None:
-                break
+        alpha, d, H = _bfgs_step_length(phase, ev_at, x, ev, H, ps["f_old"])
         if alpha is None:
             return "line search failed"
         s = alpha * d
@@ -289,6 +280,47 @@ def _bfgs(phase: BFGS, drv: _Driver) -> str:
         if stall >= phase.patience:
             return "cost stagnation"
     return "iteration cap"
+
+
+def _scaled_identity(phase: BFGS, g: np.ndarray) -> np.ndarray:
+    """``H_0 = (step_norm / ||g||_inf) I``: the first trial step has inf-norm ``step_norm``."""
+    return (phase.initial_step_norm / max(float(np.max(np.abs(g))), 1e-300)) * np.eye(g.size)
+
+
+def _bfgs_step_length(
+    phase: BFGS, ev_at: Callable[[np.ndarray], Evaluation], x: np.ndarray, ev: Evaluation, H: np.ndarray, f_old: float
+) -> tuple[float | None, np.ndarray, np.ndarray]:
+    """``(alpha, d, H)``: a step length along ``d = -H g`` by strong Wolfe, else Armijo
+    backtracking; failing both, the same along ``-H_0 g`` with ``H`` restarted to ``H_0``.
+
+    The Armijo fallback matters with adaptive solvers: the cost is the discretised
+    one while the adjoint gradient is that of the continuous problem, and their
+    small mismatch can make the Wolfe zoom fail although a decrease is easy to find.
+    """
+    for Hk in (H, _scaled_identity(phase, ev.grad)):
+        d = -Hk @ ev.grad
+        if not ev.grad @ d < 0:
+            continue  # not a descent direction
+        alpha = _wolfe_search(phase, ev_at, x, d, ev, f_old)
+        if alpha is None:
+            alpha = _armijo_search(phase, ev_at, x, d, ev)
+        if alpha is not None:
+            return alpha, d, Hk
+    return None, -H @ ev.grad, H
+
+
+def _armijo_search(
+    phase: BFGS, ev_at: Callable[[np.ndarray], Evaluation], x: np.ndarray, d: np.ndarray, ev: Evaluation, max_halvings: int = 30
+) -> float | None:
+    """Largest ``2^-k`` with ``J(x + a d) <= J(x) + c1 a g.d`` and no more failed scenarios."""
+    slope = float(ev.grad @ d)
+    alpha = 1.0
+    for _ in range(max_halvings):
+        trial = ev_at(x + alpha * d)
+        if trial.J <= ev.J + phase.c1 * alpha * slope and trial.n_failed <= ev.n_failed:
+            return alpha
+        alpha *= 0.5
+    return None
 
 
 def _wolfe_search(
