@@ -125,7 +125,7 @@ def test_bfgs_rejects_trial_points_with_failures():
 
 
 def test_bad_phase_settings():
-    with pytest.raises(ValueError, match="learning_rate"):
+    with pytest.raises(ValueError, match="adam.learning_rate: must be > 0"):
         Adam(learning_rate=0.0)
     with pytest.raises(ValueError, match="initial_step_norm"):
         BFGS(initial_step_norm=-1.0)

@@ -19,11 +19,18 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from ctpg.training import BFGS, Adam
+
 CASES = ("base", "unscaled", "discrete")
 
 
 class ConfigError(ValueError):
     """A configuration value is unknown, of the wrong type, or impossible."""
+
+
+def _one_of(name: str, value: str, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ConfigError(f"{name}: must be one of {', '.join(repr(c) for c in choices)}, got {value!r}")
 
 
 def _positive(name: str, v: float) -> None:
@@ -39,12 +46,9 @@ class ExperimentSection:
     dtype: str = "float64"
 
     def check(self) -> None:
-        if self.problem != "missile":
-            raise ConfigError(f"experiment.problem: unknown problem {self.problem!r}; known: missile")
-        if self.case not in CASES:
-            raise ConfigError(f"experiment.case: unknown case {self.case!r}; known: {', '.join(CASES)}")
-        if self.dtype not in ("float64", "float32"):
-            raise ConfigError(f"experiment.dtype: must be 'float64' or 'float32', got {self.dtype!r}")
+        _one_of("experiment.problem", self.problem, ("missile",))
+        _one_of("experiment.case", self.case, CASES)
+        _one_of("experiment.dtype", self.dtype, ("float64", "float32"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,8 +77,7 @@ class PolicySection:
                 raise ConfigError(f"policy.k_lb[{i}] >= policy.k_ub[{i}] ({lo} >= {hi}): bounds must satisfy K_lb < K_ub")
         if len(self.input_scale) != 3 or any(not s > 0 for s in self.input_scale):
             raise ConfigError(f"policy.input_scale: need 3 positive maxima (alpha, M, h), got {self.input_scale}")
-        if self.init not in ("glorot", "zeros"):
-            raise ConfigError(f"policy.init: must be 'glorot' or 'zeros', got {self.init!r}")
+        _one_of("policy.init", self.init, ("glorot", "zeros"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,8 +101,7 @@ class CostSection:
     failure_gradient: str = "zero"  # or "partial" (see ctpg.problem.Problem)
 
     def check(self) -> None:
-        if self.failure_gradient not in ("zero", "partial"):
-            raise ConfigError(f"cost.failure_gradient: must be 'zero' or 'partial', got {self.failure_gradient!r}")
+        _one_of("cost.failure_gradient", self.failure_gradient, ("zero", "partial"))
         if not (math.isfinite(self.regulariser) and self.regulariser >= 0):
             raise ConfigError(f"cost.regulariser: must be >= 0, got {self.regulariser!r}")
         if not (math.isfinite(self.failure_cost) and self.failure_cost >= 0):
@@ -140,46 +142,6 @@ class GradientSection:
 
 
 @dataclasses.dataclass(frozen=True)
-class AdamSection:
-    learning_rate: float = 0.01
-    b1: float = 0.9
-    b2: float = 0.999
-    eps: float = 1e-8
-    iterations: int = 1000
-    max_backtracks: int = 1  # halvings of a step that adds failed scenarios
-
-    def check(self) -> None:
-        if self.max_backtracks < 0:
-            raise ConfigError(f"adam.max_backtracks: must be >= 0, got {self.max_backtracks}")
-        _positive("adam.learning_rate", self.learning_rate)
-        _positive("adam.eps", self.eps)
-        for key in ("b1", "b2"):
-            if not 0 <= getattr(self, key) < 1:
-                raise ConfigError(f"adam.{key}: must lie in [0, 1), got {getattr(self, key)!r}")
-        if self.iterations < 0:
-            raise ConfigError(f"adam.iterations: must be >= 0, got {self.iterations}")
-
-
-@dataclasses.dataclass(frozen=True)
-class BFGSSection:
-    iterations: int = 1000
-    initial_step_norm: float = 1e-4
-    gtol: float = 1e-6
-    ftol: float = 1e-10
-    patience: int = 10
-
-    def check(self) -> None:
-        _positive("bfgs.initial_step_norm", self.initial_step_norm)
-        _positive("bfgs.gtol", self.gtol)
-        if self.iterations < 0:
-            raise ConfigError(f"bfgs.iterations: must be >= 0, got {self.iterations}")
-        if not (math.isfinite(self.ftol) and self.ftol >= 0):
-            raise ConfigError(f"bfgs.ftol: must be >= 0, got {self.ftol!r}")
-        if self.patience < 1:
-            raise ConfigError(f"bfgs.patience: must be >= 1, got {self.patience}")
-
-
-@dataclasses.dataclass(frozen=True)
 class OutputSection:
     checkpoint_every: int = 50
 
@@ -196,17 +158,22 @@ class ExperimentConfig:
     cost: CostSection = CostSection()
     solver: SolverSection = SolverSection()
     gradient: GradientSection = GradientSection()
-    adam: AdamSection = AdamSection()
-    bfgs: BFGSSection = BFGSSection()
+    adam: Adam = Adam()  # the optimiser phases are their own config sections
+    bfgs: BFGS = BFGS()
     output: OutputSection = OutputSection()
 
     def check(self) -> "ExperimentConfig":
         for f in dataclasses.fields(self):
-            getattr(self, f.name).check()
+            section = getattr(self, f.name)
+            if hasattr(section, "check"):
+                section.check()  # (Adam and BFGS check themselves when built)
         return self
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
-        return dataclasses.asdict(self)
+        d = dataclasses.asdict(self)
+        for phase in ("adam", "bfgs"):
+            d[phase].pop("name")  # a phase's name is not configurable
+        return d
 
     def replace(self, **sections: Mapping[str, Any]) -> "ExperimentConfig":
         """A copy with some keys changed, e.g. ``replace(adam={"iterations": 5})``; validated."""
@@ -251,13 +218,16 @@ def from_dict(data: Mapping[str, Any]) -> ExperimentConfig:
             raise ConfigError(f"[{sname}] must be a table")
         cls = typing.get_type_hints(ExperimentConfig)[sname]
         hints = typing.get_type_hints(cls)
-        keys = {f.name for f in dataclasses.fields(cls)}
+        keys = {f.name for f in dataclasses.fields(cls)} - ({"name"} if cls in (Adam, BFGS) else set())
         values = {}
         for key, value in sdata.items():
             if key not in keys:
                 raise ConfigError(f"unknown config key {sname}.{key}; known in [{sname}]: {', '.join(sorted(keys))}")
             values[key] = _coerce(f"{sname}.{key}", value, hints[key])
-        built[sname] = cls(**values)
+        try:
+            built[sname] = cls(**values)
+        except ValueError as exc:  # the optimiser phases validate in __post_init__
+            raise ConfigError(str(exc)) from None
     return ExperimentConfig(**built).check()
 
 

@@ -84,13 +84,7 @@ def build(cfg: ExperimentConfig, *, method: str | None = None, init: str | None 
     )
     name = method or cfg.gradient.method
     grad = get_method(name, dt=cfg.gradient.euler_dt) if name == "euler" else get_method(name)
-    a, b = cfg.adam, cfg.bfgs
-    phases: list[Adam | BFGS] = []
-    if a.iterations > 0:
-        phases.append(Adam(learning_rate=a.learning_rate, b1=a.b1, b2=a.b2, eps=a.eps, iterations=a.iterations,
-                           max_backtracks=a.max_backtracks))
-    if b.iterations > 0:
-        phases.append(BFGS(iterations=b.iterations, initial_step_norm=b.initial_step_norm, gtol=b.gtol, ftol=b.ftol, patience=b.patience))
+    phases: list[Adam | BFGS] = [ph for ph in (cfg.adam, cfg.bfgs) if ph.iterations > 0]
     return Built(problem, grad, phases)
 
 

@@ -75,6 +75,11 @@ def ensemble_evaluator(ensemble: Ensemble) -> Callable[[np.ndarray], Evaluation]
     return evaluate
 
 
+def _require(ok: bool, message: str, value: Any) -> None:
+    if not ok:
+        raise ValueError(f"{message}, got {value!r}")
+
+
 @dataclasses.dataclass(frozen=True)
 class Adam:
     """Phase 1 (paper, Table 2): Adam with learning rate 0.01, betas (0.9, 0.999)."""
@@ -88,12 +93,12 @@ class Adam:
     name: str = "adam"
 
     def __post_init__(self) -> None:
-        if not self.learning_rate > 0:
-            raise ValueError(f"adam.learning_rate must be positive, got {self.learning_rate}")
-        if not (0 <= self.b1 < 1 and 0 <= self.b2 < 1):
-            raise ValueError(f"adam betas must lie in [0, 1), got ({self.b1}, {self.b2})")
-        if self.iterations < 0:
-            raise ValueError(f"adam.iterations must be >= 0, got {self.iterations}")
+        _require(self.learning_rate > 0 and np.isfinite(self.learning_rate), "adam.learning_rate: must be > 0", self.learning_rate)
+        _require(self.eps > 0, "adam.eps: must be > 0", self.eps)
+        for key in ("b1", "b2"):
+            _require(0 <= getattr(self, key) < 1, f"adam.{key}: must lie in [0, 1)", getattr(self, key))
+        _require(self.iterations >= 0, "adam.iterations: must be >= 0", self.iterations)
+        _require(self.max_backtracks >= 0, "adam.max_backtracks: must be >= 0", self.max_backtracks)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,12 +115,13 @@ class BFGS:
     name: str = "bfgs"
 
     def __post_init__(self) -> None:
-        if not self.initial_step_norm > 0:
-            raise ValueError(f"bfgs.initial_step_norm must be positive, got {self.initial_step_norm}")
-        if self.iterations < 0:
-            raise ValueError(f"bfgs.iterations must be >= 0, got {self.iterations}")
-        if not 0 < self.c1 < self.c2 < 1:
-            raise ValueError(f"bfgs needs 0 < c1 < c2 < 1, got c1={self.c1}, c2={self.c2}")
+        _require(self.initial_step_norm > 0 and np.isfinite(self.initial_step_norm), "bfgs.initial_step_norm: must be > 0",
+                 self.initial_step_norm)
+        _require(self.gtol > 0, "bfgs.gtol: must be > 0", self.gtol)
+        _require(self.ftol >= 0, "bfgs.ftol: must be >= 0", self.ftol)
+        _require(self.patience >= 1, "bfgs.patience: must be >= 1", self.patience)
+        _require(self.iterations >= 0, "bfgs.iterations: must be >= 0", self.iterations)
+        _require(0 < self.c1 < self.c2 < 1, "bfgs.c1, bfgs.c2: need 0 < c1 < c2 < 1", (self.c1, self.c2))
 
 
 Phase = Adam | BFGS
