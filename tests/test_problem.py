@@ -111,3 +111,31 @@ def test_open_loop_and_state_feedback_are_expressible():
     assert prob.n_params == 4 + 4 + 4 + 1
     prob = base(structure=StaticFeedback(n_gains=1), policy=Linear(jnp.array([[-1.0, -1.0]])))
     assert prob.n_params == 2
+
+
+def test_time_varying_reference():
+    """r(t) = a sin(t) from the scenario's reference parameter a; gradients still agree."""
+    from ctpg.ensemble import Ensemble
+    from ctpg.gradients import get_method
+    from ctpg.simulation import simulate
+    from ctpg.structures import FunctionStructure
+
+    plant = FunctionPlant(lambda t, x, u: u, lambda t, x: x, n_x=1, n_u=1)
+    structure = FunctionStructure(
+        n_xc=0, n_gains=1,
+        policy_inputs_fn=lambda t, xc, y, r: jnp.ones((1,), y.dtype),
+        dynamics_fn=lambda t, xc, y, r, K: jnp.zeros((0,), y.dtype),
+        control_fn=lambda t, xc, y, r, K: K[0] * (r - y),  # u = K (r(t) - x)
+    )
+    prob = Problem(
+        plant=plant, structure=structure, policy=Linear(jnp.array([[2.0]])),
+        cost=Cost(lambda t, x, xc, y, u, r: (x[0] - r[0]) ** 2 + 0.1 * u[0] ** 2),
+        scenarios=Scenarios(np.array([[0.0], [0.5]]), np.array([[1.0], [2.0]])),
+        t_span=(0.0, 2.0), solver=SolverSettings(rtol=1e-10, atol=1e-12, save_dt=0.1),
+        reference=lambda t, r: r * jnp.sin(t),
+    )
+    tr = simulate(prob, prob.p0)
+    np.testing.assert_allclose(tr.r[1, :, 0], 2.0 * np.sin(tr.t), rtol=1e-12, atol=1e-14)
+    g = np.asarray(Ensemble(prob, get_method("interpolating"))(prob.p0).grad)
+    g_ref = np.asarray(Ensemble(prob, get_method("direct"))(prob.p0).grad)
+    np.testing.assert_allclose(g, g_ref, rtol=1e-8)
