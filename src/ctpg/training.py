@@ -19,9 +19,10 @@ iteration boundary and resumed with an identical history.
   SciPy's ``minimize``) because ``minimize`` hides ``H`` between iterations,
   which makes checkpoint/resume impossible. Trial points with more failed
   scenarios than the current iterate are rejected by the line search. Where the
-  Wolfe search fails (the adaptive solver's cost and the adjoint's gradient of the
-  continuous cost disagree slightly), Armijo backtracking on the cost is tried, then
-  both again along the restarted direction ``-H_0 g``. It stops on
+  Wolfe search fails (an adaptive solver's cost is noisy at the 1e-5 level while the
+  adjoint gradient is accurate), a derivative-based search in the manner of
+  Hager-Zhang's approximate Wolfe conditions is tried (accepting a cost rise up to
+  ``noise_rtol |J|``), then both again along the restarted direction ``-H_0 g``. It stops on
   ``||g||_inf <= gtol``, on cost stagnation (relative decrease below ``ftol`` for
   ``patience`` consecutive iterations), when no decrease can be found, or at the cap.
 """
@@ -112,6 +113,7 @@ class BFGS:
     patience: int = 10
     c1: float = 1e-4
     c2: float = 0.9
+    noise_rtol: float = 1e-5
     name: str = "bfgs"
 
     def __post_init__(self) -> None:
@@ -122,6 +124,7 @@ class BFGS:
         _require(self.patience >= 1, "bfgs.patience: must be >= 1", self.patience)
         _require(self.iterations >= 0, "bfgs.iterations: must be >= 0", self.iterations)
         _require(0 < self.c1 < self.c2 < 1, "bfgs.c1, bfgs.c2: need 0 < c1 < c2 < 1", (self.c1, self.c2))
+        _require(0 <= self.noise_rtol < 1, "bfgs.noise_rtol: must lie in [0, 1)", self.noise_rtol)
 
 
 Phase = Adam | BFGS
@@ -296,12 +299,9 @@ def _scaled_identity(phase: BFGS, g: np.ndarray) -> np.ndarray:
 def _bfgs_step_length(
     phase: BFGS, ev_at: Callable[[np.ndarray], Evaluation], x: np.ndarray, ev: Evaluation, H: np.ndarray, f_old: float
 ) -> tuple[float | None, np.ndarray, np.ndarray]:
-    """``(alpha, d, H)``: a step length along ``d = -H g`` by strong Wolfe, else Armijo
-    backtracking; failing both, the same along ``-H_0 g`` with ``H`` restarted to ``H_0``.
-
-    The Armijo fallback matters with adaptive solvers: the cost is the discretised
-    one while the adjoint gradient is that of the continuous problem, and their
-    small mismatch can make the Wolfe zoom fail although a decrease is easy to find.
+    """``(alpha, d, H)``: a step length along ``d = -H g`` by strong Wolfe, else by the
+    slope search (:func:`_slope_search`); failing both, the same along ``-H_0 g``
+    with ``H`` restarted to ``H_0``.
     """
     for Hk in (H, _scaled_identity(phase, ev.grad)):
         d = -Hk @ ev.grad
@@ -309,23 +309,48 @@ def _bfgs_step_length(
             continue  # not a descent direction
         alpha = _wolfe_search(phase, ev_at, x, d, ev, f_old)
         if alpha is None:
-            alpha = _armijo_search(phase, ev_at, x, d, ev)
+            alpha = _slope_search(phase, ev_at, x, d, ev)
         if alpha is not None:
             return alpha, d, Hk
     return None, -H @ ev.grad, H
 
 
-def _armijo_search(
-    phase: BFGS, ev_at: Callable[[np.ndarray], Evaluation], x: np.ndarray, d: np.ndarray, ev: Evaluation, max_halvings: int = 30
+def _slope_search(
+    phase: BFGS, ev_at: Callable[[np.ndarray], Evaluation], x: np.ndarray, d: np.ndarray, ev: Evaluation
 ) -> float | None:
-    """Largest ``2^-k`` with ``J(x + a d) <= J(x) + c1 a g.d`` and no more failed scenarios."""
-    slope = float(ev.grad @ d)
-    alpha = 1.0
-    for _ in range(max_halvings):
-        trial = ev_at(x + alpha * d)
-        if trial.J <= ev.J + phase.c1 * alpha * slope and trial.n_failed <= ev.n_failed:
-            return alpha
-        alpha *= 0.5
+    """Derivative-based step length (after Hager & Zhang's approximate Wolfe conditions).
+
+    Brackets a sign change of the slope ``phi'(a) = g(x + a d).d`` by doubling from
+    ``a = 1``, then bisects until ``|phi'(a)| <= c2 |phi'(0)|``. The step is accepted
+    when the cost has not risen by more than ``noise_rtol |J|`` and no scenario more
+    fails: with an adaptive solver the cost jumps by ~1e-5 relative as the step
+    sequence changes, while the adjoint gradient stays accurate, so the slope is the
+    more reliable guide once the decreases get that small.
+    """
+    slope0 = float(ev.grad @ d)
+    lo, hi = 0.0, None
+    a = 1.0
+    for _ in range(60):  # bracket
+        t = ev_at(x + a * d)
+        if t.n_failed > ev.n_failed or float(t.grad @ d) >= 0:
+            hi = a
+            break
+        lo, a = a, 2 * a
+    if hi is None:
+        return None
+    for _ in range(30):  # bisect on the slope
+        a = 0.5 * (lo + hi) if lo > 0 or hi < 1e-12 else 0.5 * hi
+        t = ev_at(x + a * d)
+        sl = float(t.grad @ d)
+        if t.n_failed <= ev.n_failed and abs(sl) <= phase.c2 * abs(slope0):
+            break
+        if t.n_failed > ev.n_failed or sl > 0:
+            hi = a
+        else:
+            lo = a
+    t = ev_at(x + a * d)
+    if t.n_failed <= ev.n_failed and t.J <= ev.J + phase.noise_rtol * abs(ev.J):
+        return a
     return None
 
 
