@@ -131,3 +131,25 @@ def test_bad_phase_settings():
         BFGS(initial_step_norm=-1.0)
     with pytest.raises(TypeError, match="unknown optimiser phase"):
         optimise(fenced_quadratic, np.zeros(2), ["sgd"])
+
+
+def test_slope_search_uses_the_gradient_where_the_cost_is_noisy():
+    from ctpg.training import _slope_search
+
+    phase = BFGS()
+
+    def ev(z, noise=0.0, fail_beyond=np.inf):
+        a = float(z[0])
+        return Evaluation(J=(a - 2.0) ** 2 + noise, grad=np.array([2 * (a - 2.0)]), n_failed=int(a > fail_beyond))
+
+    x, d = np.zeros(1), np.ones(1)
+    a = _slope_search(phase, ev, x, d, ev(x))
+    assert 0 < a < 4 and abs(2 * (a - 2.0)) <= phase.c2 * 4.0
+    # a cost rise within noise_rtol |J| is accepted (the slope is trusted) ...
+    e0 = ev(x)
+    a = _slope_search(phase, lambda z: ev(z, noise=4.0 - (float(z[0]) - 2) ** 2 + 1e-6 * (z[0] > 0)), x, d, e0)
+    assert a is not None
+    # ... a larger one is not, nor a step into failures
+    assert _slope_search(phase, lambda z: ev(z, noise=4.0 - (float(z[0]) - 2) ** 2 + 1e-3 * (z[0] > 0)), x, d, e0) is None
+    a = _slope_search(phase, lambda z: ev(z, fail_beyond=0.5), x, d, e0)
+    assert a is not None and a <= 0.5

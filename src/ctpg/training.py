@@ -339,7 +339,7 @@ def _slope_search(
     if hi is None:
         return None
     for _ in range(30):  # bisect on the slope
-        a = 0.5 * (lo + hi) if lo > 0 or hi < 1e-12 else 0.5 * hi
+        a = 0.5 * (lo + hi)
         t = ev_at(x + a * d)
         sl = float(t.grad @ d)
         if t.n_failed <= ev.n_failed and abs(sl) <= phase.c2 * abs(slope0):
