@@ -3,6 +3,9 @@
 import os
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+# One host device in the test process (ctpg's CLI would otherwise ask for one per core);
+# the multi-device path is tested in a subprocess (test_ensemble.py).
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
 
 import jax  # noqa: E402
 

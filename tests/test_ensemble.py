@@ -117,3 +117,37 @@ def test_partial_failure_gradient_keeps_the_cost_up_to_the_cut_off():
     np.testing.assert_allclose(np.asarray(ps.grad)[[0, 2]], np.asarray(zero.grad)[[0, 2]], rtol=1e-12)
     with pytest.raises(Exception, match="failure_gradient must be 'zero' or 'partial'"):
         full.with_(failure_gradient="some")
+
+
+def test_scenarios_split_over_two_host_devices_give_the_same_result():
+    """In a fresh process with two XLA host devices: sharded == single-device, padding included."""
+    import os
+    import subprocess
+    import sys
+    import textwrap
+
+    code = textwrap.dedent(
+        """
+        import jax, numpy as np
+        jax.config.update("jax_enable_x64", True)
+        assert jax.device_count() == 2
+        from ctpg.ensemble import Ensemble
+        from ctpg.gradients import get_method
+        from ctpg.systems.pendulum import pendulum_problem
+        prob = pendulum_problem(rtol=1e-8, atol=1e-10)
+        for sub in (prob, prob.with_(scenarios=prob.scenarios.subset([0, 1, 2, 3, 4]))):  # 6, then 5 (padded)
+            a, b = Ensemble(sub, get_method("interpolating")), Ensemble(sub, get_method("interpolating"), devices=1)
+            assert a.n_devices == 2 and b.n_devices == 1
+            ra, rb = a(sub.p0), b(sub.p0)
+            assert ra.per_scenario.cost.shape == (len(sub.scenarios),)
+            np.testing.assert_allclose(np.asarray(ra.per_scenario.grad), np.asarray(rb.per_scenario.grad), rtol=1e-12, atol=1e-15)
+            assert abs(float(ra.J) - float(rb.J)) <= 1e-12 * abs(float(rb.J))
+        for name in ("direct", "euler"):  # not shardable: one device, and they still run
+            e = Ensemble(prob, get_method(name))
+            assert e.n_devices == 1 and np.isfinite(float(e(prob.p0).J))
+        print("ok")
+        """
+    )
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert res.returncode == 0 and "ok" in res.stdout, res.stderr[-2000:]

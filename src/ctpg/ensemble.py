@@ -66,27 +66,61 @@ def _reduce(problem: Problem, p: Array, res: ScenarioResult) -> EnsembleResult:
     return EnsembleResult(J=jnp.mean(res.cost) + R, grad=jnp.mean(res.grad, axis=0) + dR, per_scenario=res)
 
 
+def _over_devices(per_scenario: Callable[..., ScenarioResult], n: int, devices: list[Any]) -> Callable[..., ScenarioResult]:
+    """Split the scenario axis over ``devices`` (``shard_map``), each running its own vmapped
+    solves (its own lockstep); the scenarios are padded to a multiple of the device count."""
+    if len(devices) < 2:
+        return per_scenario
+    from jax.sharding import Mesh
+    from jax.sharding import PartitionSpec as P
+
+    mesh = Mesh(np.array(devices), ("scenarios",))
+    sharded = jax.shard_map(per_scenario, mesh=mesh, in_specs=(P(), P("scenarios"), P("scenarios")),
+                            out_specs=P("scenarios"), check_vma=False)  # diffrax's loops need check_vma off
+    pad = (-n) % len(devices)
+
+    def run(p: Array, x0s: Array, rs: Array) -> ScenarioResult:
+        if pad:
+            x0s = jnp.concatenate([x0s, jnp.repeat(x0s[-1:], pad, axis=0)])
+            rs = jnp.concatenate([rs, jnp.repeat(rs[-1:], pad, axis=0)])
+        out = sharded(p, x0s, rs)
+        return jax.tree_util.tree_map(lambda a: a[:n], out)
+
+    return run
+
+
 class Ensemble:
     """Jitted ensemble cost / cost-and-gradient for one problem and gradient method.
 
     ``Ensemble(problem, method)(p)`` returns an :class:`EnsembleResult`;
     :meth:`cost` runs the forward solves only. ``compile_s`` records the first
-    call's compile time per entry point.
+    call's compile time per entry point. With several local devices (on a CPU:
+    ``XLA_FLAGS=--xla_force_host_platform_device_count=N``, which ``ctpg`` sets to
+    the core count) the scenarios are split over them; ``devices=1`` turns that off.
     """
 
-    def __init__(self, problem: Problem, method: GradientMethod | None = None):
+    def __init__(self, problem: Problem, method: GradientMethod | None = None, devices: int | None = None):
         self.problem = problem
         self.method = method or Interpolating()
         self.x0s, self.rs = problem.scenarios.arrays(problem.p0.dtype)
         self.compile_s: dict[str, float] = {}
+        n = len(problem.scenarios)
+        devs = jax.local_devices()[: (devices or jax.local_device_count())]
+        if not self.method.shardable:
+            devs = devs[:1]
+        self.n_devices = len(devs)
+
+        def batched(fn: Callable[..., ScenarioResult]) -> Callable[..., ScenarioResult]:
+            per = lambda p, x0s, rs: jax.vmap(lambda x0, r: fn(problem, p, x0, r))(x0s, rs)  # noqa: E731
+            return _over_devices(per, n, devs)
+
+        vg_s, cost_s = batched(self.method.value_and_grad), batched(self.method.cost)
 
         def vg(p: Array, x0s: Array, rs: Array) -> EnsembleResult:
-            res = jax.vmap(lambda x0, r: self.method.value_and_grad(problem, p, x0, r))(x0s, rs)
-            return _reduce(problem, p, res)
+            return _reduce(problem, p, vg_s(p, x0s, rs))
 
         def cost(p: Array, x0s: Array, rs: Array) -> EnsembleResult:
-            res = jax.vmap(lambda x0, r: self.method.cost(problem, p, x0, r))(x0s, rs)
-            return _reduce(problem, p, res)
+            return _reduce(problem, p, cost_s(p, x0s, rs))
 
         self._fns: dict[str, Callable[..., EnsembleResult]] = {"value_and_grad": jax.jit(vg), "cost": jax.jit(cost)}
         self._compiled: dict[str, Any] = {}

@@ -53,6 +53,8 @@ class GradientMethod:
     """Base class: forward-only cost plus a method-specific cost-and-gradient."""
 
     name: ClassVar[str] = ""
+    #: Whether the ensemble may split this method's scenarios over several devices.
+    shardable: ClassVar[bool] = True
 
     def _forward(self, problem: Problem, p: Array, x0: Array, r: Array, dense: bool = False) -> dfx.Solution:
         return solve_forward(problem, p, x0, r, dense=dense)
@@ -165,6 +167,9 @@ class Direct(GradientMethod):
     """Discretise-then-optimise through the adaptive solver (reverse mode, checkpointed)."""
 
     name: ClassVar[str] = "direct"
+    # Reverse mode through diffrax's checkpointed loop fails inside shard_map (its
+    # closure conversion sees differently typed arguments), so it runs on one device.
+    shardable: ClassVar[bool] = False
 
     def _solve(self, problem: Problem, p: Array, x0: Array, r: Array) -> dfx.Solution:
         return self._forward(problem, p, x0, r)
