@@ -42,6 +42,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from ctpg import rundir
 from ctpg.ensemble import Ensemble, EnsembleResult, check_parameters
 from ctpg.forward import STATUS_NAMES
 from ctpg.gradients import Direct, GradientMethod, Interpolating, get_method
@@ -60,11 +61,6 @@ def _stderr(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def _finite(v: float) -> float | None:
-    v = float(v)
-    return v if math.isfinite(v) else None
-
-
 def _sanitise(obj: Any) -> Any:
     """JSON-ready copy: numpy scalars to Python, non-finite floats to ``None``."""
     if isinstance(obj, Mapping):
@@ -76,7 +72,7 @@ def _sanitise(obj: Any) -> Any:
     if isinstance(obj, (int, np.integer)):
         return int(obj)
     if isinstance(obj, (float, np.floating)):
-        return _finite(obj)
+        return rundir.finite_or_none(obj)
     if isinstance(obj, np.ndarray):
         return _sanitise(obj.tolist())
     return obj
@@ -277,7 +273,6 @@ def missile_setup(n_scenarios: int | None = None) -> tuple[Problem, np.ndarray, 
 
 
 def main(args: argparse.Namespace) -> int:
-    from ctpg import rundir
 
     if args.repeats < 1:
         raise ValueError(f"--repeats must be >= 1, got {args.repeats}")

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import shutil
 import sys
 import time
@@ -271,15 +270,11 @@ def evaluate(cfg: ExperimentConfig, *, params: str | None = None, init: str | No
                 "status": STATUS_NAMES[int(status[j])],
                 "fwd_steps": int(ps.fwd_accepted[j] + ps.fwd_rejected[j]),
                 "bwd_steps": int(ps.bwd_accepted[j] + ps.bwd_rejected[j]),
-                **({"x0_error": _finite_or_none(float(ps.x0_error[j]))} if built.method.name == "backsolve" else {}),
+                **({"x0_error": rundir.finite_or_none(float(ps.x0_error[j]))} if built.method.name == "backsolve" else {}),
             }
             for j in range(len(prob.scenarios))
         ],
     }
-
-
-def _finite_or_none(v: float) -> float | None:
-    return v if math.isfinite(v) else None
 
 
 # -------------------------------------------------------------------- simulate
@@ -315,10 +310,10 @@ def simulate_job(cfg: ExperimentConfig, *, gains: tuple[float, float, float] | N
         "per_scenario": [
             {
                 "h0": float(lab["h0"][j]), "V0": float(lab["V0"][j]), "az_cmd": float(lab["az_cmd"][j]),
-                "cost": _finite_or_none(float(traj.cost[j])),
+                "cost": rundir.finite_or_none(float(traj.cost[j])),
                 "failed": bool(traj.status[j] != 0),
                 "t_end": float(traj.t_end[j]),
-                "final_state": {n: _finite_or_none(float(v)) for n, v in zip(names, traj.final_state[j])},
+                "final_state": {n: rundir.finite_or_none(float(v)) for n, v in zip(names, traj.final_state[j])},
             }
             for j in range(len(prob.scenarios))
         ],

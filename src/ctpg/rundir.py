@@ -22,6 +22,7 @@ import csv
 import dataclasses
 import io
 import json
+import math
 import os
 import pickle
 import platform
@@ -57,6 +58,12 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 def write_json(path: Path, obj: Any) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, allow_nan=False, default=_json_default) + "\n")
+
+
+def finite_or_none(v: float) -> float | None:
+    """``v``, or ``None`` (JSON ``null``) when it is not finite: strict JSON has no NaN/Inf."""
+    v = float(v)
+    return v if math.isfinite(v) else None
 
 
 def _json_default(o: Any) -> Any:

@@ -54,13 +54,9 @@ def simulate(problem: Problem, p: Any, *, policy: Any = None, ts: np.ndarray | N
     dtype = problem.p0.dtype
     ts_j = jnp.asarray(ts_np, dtype)
     x0s, rs = problem.scenarios.arrays(dtype)
-    p = problem.p0 if p is None else jnp.asarray(p, dtype)
-    pol_p = p
-    if policy is not None:  # the fixed policy's parameters replace p in the vector field
-        prob = problem.with_(policy=policy)
-        pol_p = prob.p0
-    else:
-        prob = problem
+    # a fixed policy module brings its own parameters
+    prob = problem if policy is None else problem.with_(policy=policy)
+    pol_p = prob.p0 if policy is not None or p is None else jnp.asarray(p, dtype)
 
     @jax.jit
     def run(p: Array, x0s: Array, rs: Array) -> dict[str, Array]:
