@@ -15,7 +15,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from ctpg.ensemble import Ensemble  # noqa: E402
-from ctpg.gradients import get_method  # noqa: E402
+from ctpg.gradients import Interpolating, get_method  # noqa: E402
 from ctpg.systems.linear import lqr_problem  # noqa: E402
 from ctpg.systems.pendulum import pendulum_problem  # noqa: E402
 
@@ -32,6 +32,11 @@ LQR = dict(
 )
 
 
+# The interpolating adjoint with its own error-controlled backward solve (the default
+# integrates the costate on the forward steps).
+ADAPTIVE_INTERPOLATING = "interpolating-adaptive"
+
+
 class EnsembleCache:
     """Builds each (problem, method) ensemble once per session."""
 
@@ -41,7 +46,8 @@ class EnsembleCache:
 
     def __getitem__(self, name):
         if name not in self._cache:
-            self._cache[name] = Ensemble(self.problem, get_method(name))
+            method = Interpolating(grid="adaptive") if name == ADAPTIVE_INTERPOLATING else get_method(name)
+            self._cache[name] = Ensemble(self.problem, method)
         return self._cache[name]
 
 

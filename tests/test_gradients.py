@@ -4,13 +4,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import LQR, directional_fd
+from conftest import ADAPTIVE_INTERPOLATING, LQR, directional_fd
 
 from ctpg.ensemble import Ensemble
 from ctpg.gradients import Backsolve, Interpolating, get_method, scenario_cost
 from ctpg.systems.linear import closed_form_cost, lqr_problem
 
-ADAPTIVE = ["interpolating", "quadrature", "backsolve", "direct"]
+ADAPTIVE = ["interpolating", ADAPTIVE_INTERPOLATING, "quadrature", "backsolve", "direct"]
 ALL = ADAPTIVE + ["euler"]
 
 
@@ -50,7 +50,7 @@ def test_lqr_gradient_matches_fd_of_own_cost(lqr_tight, name):
         assert g @ d == pytest.approx(fd, rel=1e-8, abs=1e-12)
 
 
-@pytest.mark.parametrize("name", ["interpolating", "quadrature", "direct", "euler"])
+@pytest.mark.parametrize("name", ["interpolating", ADAPTIVE_INTERPOLATING, "quadrature", "direct", "euler"])
 def test_pendulum_gradient_matches_fd_of_own_cost(pendulum_tight, pendulum_p, name):
     ens = pendulum_tight[name]
     g = np.asarray(ens(pendulum_p).grad)
@@ -62,7 +62,7 @@ def test_pendulum_gradient_matches_fd_of_own_cost(pendulum_tight, pendulum_p, na
         assert g @ d == pytest.approx(fd, rel=1e-7, abs=1e-10)
 
 
-@pytest.mark.parametrize("name", ["interpolating", "quadrature", "backsolve"])
+@pytest.mark.parametrize("name", ["interpolating", ADAPTIVE_INTERPOLATING, "quadrature", "backsolve"])
 def test_pendulum_adjoints_match_direct_tight(pendulum_tight, pendulum_p, name):
     """Case (b) under vmap, with terminal cost and regulariser, at rtol 1e-10."""
     g = np.asarray(pendulum_tight[name](pendulum_p).grad)
@@ -70,7 +70,7 @@ def test_pendulum_adjoints_match_direct_tight(pendulum_tight, pendulum_p, name):
     assert np.linalg.norm(g - g_ref) / np.linalg.norm(g_ref) < 1e-9
 
 
-@pytest.mark.parametrize("name", ["interpolating", "quadrature"])
+@pytest.mark.parametrize("name", ["interpolating", ADAPTIVE_INTERPOLATING, "quadrature"])
 def test_adjoints_match_direct_at_default_tolerances(lqr_default, pendulum_default, pendulum_p, name):
     for cache, p in ((lqr_default, lqr_default.problem.p0), (pendulum_default, pendulum_p)):
         g = np.asarray(cache[name](p).grad)
@@ -148,14 +148,30 @@ def test_unknown_method_is_refused():
 
 
 def test_interpolating_mu_in_the_ode_state_matches_the_step_quadrature(pendulum_tight, pendulum_p):
-    """Algorithm 1 literally (mu in the backward ODE state) against the default step quadrature."""
+    """Algorithm 1 literally (mu in the backward ODE state) against the adaptive step quadrature."""
     prob = pendulum_tight.problem
-    literal = Ensemble(prob, Interpolating(mu="ode"))(pendulum_p)
-    default = pendulum_tight["interpolating"](pendulum_p)
+    literal = Ensemble(prob, Interpolating(grid="adaptive", mu="ode"))(pendulum_p)
+    steps = pendulum_tight[ADAPTIVE_INTERPOLATING](pendulum_p)
     # same steps: the error norm sees lambda only in both
-    np.testing.assert_array_equal(np.asarray(literal.per_scenario.bwd_accepted), np.asarray(default.per_scenario.bwd_accepted))
+    np.testing.assert_array_equal(np.asarray(literal.per_scenario.bwd_accepted), np.asarray(steps.per_scenario.bwd_accepted))
     g, g_ref = np.asarray(literal.grad), np.asarray(pendulum_tight["direct"](pendulum_p).grad)
     assert np.linalg.norm(g - g_ref) / np.linalg.norm(g_ref) < 1e-9
-    assert np.linalg.norm(g - np.asarray(default.grad)) / np.linalg.norm(g) < 1e-9
+    assert np.linalg.norm(g - np.asarray(steps.grad)) / np.linalg.norm(g) < 1e-9
+
+
+def test_interpolating_on_the_forward_grid_refines_the_forward_steps(pendulum_default, pendulum_p):
+    """The default backward pass steps on the forward grid: every forward step is taken,
+    whole or subdivided, so there are at least as many backward steps as forward ones."""
+    ps = pendulum_default["interpolating"](pendulum_p).per_scenario
+    fwd, bwd = np.asarray(ps.fwd_accepted), np.asarray(ps.bwd_accepted)
+    assert np.all(bwd >= fwd) and np.all(fwd >= 5)
+    assert np.sum(bwd) <= 3 * np.sum(fwd)  # mostly whole forward steps
+
+
+def test_interpolating_options_are_checked():
     with pytest.raises(ValueError, match="mu must be 'steps' or 'ode'"):
-        Interpolating(mu="rk")
+        Interpolating(grid="adaptive", mu="rk")
+    with pytest.raises(ValueError, match="grid must be 'forward' or 'adaptive'"):
+        Interpolating(grid="fixed")
+    with pytest.raises(ValueError, match="applies to grid='adaptive' only"):
+        Interpolating(mu="ode")

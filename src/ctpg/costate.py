@@ -28,6 +28,11 @@ Three ways to get ``s(t)`` during the backward solve:
   (:func:`step_quadrature`), which avoids carrying ``dim(p)`` extra states
   through every Runge-Kutta stage (about 8x cheaper on the missile problem).
   ``mu="ode"`` keeps ``mu`` in the ODE state, Algorithm 1 to the letter.
+- :func:`forward_grid_backward` (the default of ``Interpolating``): the same
+  equations, integrated on the forward solve's own step grid (each forward step
+  tried whole, subdivided where the costate's error estimate asks for it; no
+  search in the interpolant, no dense costate buffer); ``mu`` by Gauss-Legendre
+  on each accepted step.
 - :func:`costate_backward` + :func:`gradient_quadrature`: ``lambda`` alone
   (dense), then ``mu`` as a separate adaptive quadrature over both interpolants.
 - :func:`backsolve_backward` (Chen et al. 2018): ``s`` re-integrated backwards
@@ -149,6 +154,105 @@ def step_quadrature(problem: Problem, fwd: dfx.Solution, bwd: dfx.Solution, p: A
         return mu
 
     return jax.lax.fori_loop(0, n_steps, body, jnp.zeros_like(p))
+
+
+def forward_grid_backward(
+    problem: Problem,
+    fwd: dfx.Solution,
+    p: Array,
+    r: Array,
+    t_start: Array,
+    rtol: float,
+    atol: float,
+    phi_weight: Array = 1.0,
+) -> tuple[Array, Array, tuple[Array, Array]]:
+    """Algorithm 1's backward pass, stepping on the forward solve's own step grid.
+
+    The costate ``lambda' = -(F_s^T lambda + L_s^T)`` is integrated backwards
+    with the forward solver's Runge-Kutta method (diffrax's single-step API,
+    ``solver.step``), in ``tau = -t``, under the costate's own error control
+    (``rtol``/``atol``, diffrax's ``PIDController``), with the forward grid points
+    as breakpoints: a step never crosses one, and a forward step whose length
+    the controller accepts is taken whole (else in equal parts no longer than the
+    controller's proposal). On every accepted
+    (sub)step ``mu`` gets 3-point Gauss-Legendre with ``lambda`` from the step's
+    dense output and ``s`` from the forward interpolant of step ``k``.
+
+    Why: the forward error control has already chosen steps that resolve the
+    closed loop's time scales (the costate equation is linear with the same
+    Jacobian ``F_s``), so most forward steps are accepted as they are; the step
+    index ``k`` is known, so the forward interpolant needs no search; and no dense
+    buffer for ``lambda`` is built. The error check keeps the costate accurate
+    where ``F_s`` is not smooth but the state is (e.g. ``|alpha|`` in a gain
+    schedule, where the forward solve takes no finer steps).
+
+    Returns ``(int (L_p + lambda^T F_p) dt, ok, (accepted, rejected))``.
+    ``t_start`` is ``t_f`` or the cut-off time of a scenario stopped early (both
+    the end of the forward grid); ``t_start == t_0`` means no backward pass.
+    """
+    n_s = problem.n_s
+    fi = fwd.interpolation
+    taus = -fi.ts  # tau = -t: increasing along the backward pass
+    n = jnp.where(t_start > problem.t_span[0], jnp.maximum(fi.ts_size - 1, 0), 0)
+    solver = make_solver(problem.solver.solver)
+    dtype = p.dtype
+    step_control = controller(problem, dtype, rtol, atol)
+
+    def field(tau: Array, lam: Array, k: Array) -> Array:
+        t = -tau
+        _, gs, _ = adjoint_products(problem, t, _local_evaluate(fi, k, t)[:n_s], p, r, lam)
+        return gs  # d lambda / d tau = -d lambda / dt
+
+    term = dfx.ODETerm(field)
+    error_order = solver.error_order(term)
+    lam_f = terminal_costate(problem, fwd.ys[-1][:n_s], r, phi_weight)
+    k_last = jnp.maximum(n - 1, 0)
+    tau0, tau1 = taus[k_last + 1], taus[k_last]
+    solver_state = solver.init(term, tau0, tau1, lam_f, k_last)
+    _, control_state = step_control.init(term, tau0, tau1, lam_f, tau1 - tau0, k_last, solver.func, error_order)
+    zero = jnp.zeros((), jnp.int32)
+    max_attempts = problem.solver.max_steps
+
+    def body(c: tuple) -> tuple:
+        k, tau, dtau, lam, mu, sstate, cstate, acc, rej, failed = c
+        tau_end = taus[k]  # the forward grid point ending this forward step
+        # the remainder of the forward step in equal parts no longer than the proposal (no slivers)
+        rest = tau_end - tau
+        parts = jnp.ceil(jnp.clip(rest / dtau * (1 - 1e-6), 1.0, 1e6))
+        tau_next = jnp.where(parts == 1, tau_end, tau + rest / parts)
+        lam_c, lam_err, info, sstate_c, _ = solver.step(term, tau, tau_next, lam, k, sstate, False)
+        lam_err = jnp.where(jnp.isnan(lam_err), jnp.inf, lam_err)
+        keep, _, proposal, _, cstate, result = step_control.adapt_step_size(
+            tau, tau_next, lam, lam_c, k, lam_err, error_order, cstate
+        )
+        local = solver.interpolation_cls(t0=tau, t1=tau_next, **info)
+        h = tau_next - tau
+        dmu = jnp.zeros_like(mu)
+        for node, w in zip(_GL_NODES, _GL_WEIGHTS):
+            t_node = tau + node * h
+            s = _local_evaluate(fi, k, -t_node)[:n_s]
+            _, _, gp = adjoint_products(problem, -t_node, s, p, r, local.evaluate(t_node))
+            dmu = dmu + (w * h) * gp
+        landed = keep & (tau_next == tau_end)
+        keep_ = lambda new, old: jnp.where(keep, new, old)  # noqa: E731
+        return (
+            jnp.where(landed, k - 1, k),
+            keep_(tau_next, tau),
+            proposal - keep_(tau_next, tau),
+            keep_(lam_c, lam),
+            keep_(mu + dmu, mu),
+            jax.tree_util.tree_map(keep_, sstate_c, sstate),
+            cstate,
+            acc + keep,
+            rej + ~keep,
+            failed | (result != dfx.RESULTS.successful) | (acc + rej + 1 >= max_attempts),
+        )
+
+    carry = (n - 1, tau0, tau1 - tau0, lam_f, jnp.zeros_like(p), solver_state, control_state, zero, zero, jnp.zeros((), bool))
+    out = jax.lax.while_loop(lambda c: (c[0] >= 0) & ~c[-1], body, carry)
+    _, _, _, lam0, mu0, _, _, acc, rej, failed = out
+    ok = ~failed & jnp.all(jnp.isfinite(lam0)) & jnp.all(jnp.isfinite(mu0))
+    return mu0, ok, (acc, rej)
 
 
 def interpolating_backward(

@@ -4,7 +4,8 @@ Each method is a small strategy object, chosen by name (:func:`get_method`):
 
 ==================  ===========================================================
 ``interpolating``   Algorithm 1: dense forward solve, backward solve of
-                    ``[lambda; mu]`` on the interpolated forward state (default).
+                    ``[lambda; mu]`` on the interpolated forward state (default;
+                    on the forward steps, or adaptive with ``grid="adaptive"``).
 ``quadrature``      dense backward solve of ``lambda`` alone, then ``dJ/dp`` as a
                     separate adaptive quadrature of ``L_p + lambda^T F_p``.
 ``backsolve``       Chen et al.'s adjoint, state re-integrated backwards; reports
@@ -31,7 +32,13 @@ import diffrax as dfx
 import jax
 import jax.numpy as jnp
 
-from ctpg.costate import backsolve_backward, costate_backward, gradient_quadrature, interpolating_backward
+from ctpg.costate import (
+    backsolve_backward,
+    costate_backward,
+    forward_grid_backward,
+    gradient_quadrature,
+    interpolating_backward,
+)
 from ctpg.forward import (
     BACKWARD_FAILED,
     LEFT_VALID_REGION,
@@ -87,11 +94,20 @@ def _backward_start(problem: Problem, status: Array, fwd: dfx.Solution, dtype: j
 
 @dataclasses.dataclass(frozen=True)
 class Interpolating(GradientMethod):
-    """Interpolating adjoint (paper, Algorithm 1). Backward tolerances default to the forward ones.
+    """Interpolating adjoint (paper, Algorithm 1): dense forward solve, costate solved backwards
+    on the interpolated forward state.
 
-    ``mu="steps"`` (default) integrates ``dJ/dp`` on the costate solve's own steps
-    (Gauss-Legendre, see :func:`ctpg.costate.step_quadrature`); ``mu="ode"`` carries
-    it in the backward ODE state, Algorithm 1 literally. Both use the same steps,
+    ``grid`` chooses the backward pass's steps:
+
+    - ``"forward"`` (default): the forward solve's own step grid, backwards, with the same
+      Runge-Kutta method; each forward step is tried whole and subdivided where the
+      costate's error estimate asks for it (:func:`ctpg.costate.forward_grid_backward`).
+    - ``"adaptive"``: a free error-controlled backward solve (the paper's Algorithm 1).
+
+    Both control the costate's error with ``rtol``/``atol`` (default: the forward ones).
+    With ``grid="adaptive"``, ``mu="steps"`` (default) integrates ``dJ/dp`` on the costate
+    solve's own steps (Gauss-Legendre, :func:`ctpg.costate.step_quadrature`); ``mu="ode"``
+    carries it in the backward ODE state, Algorithm 1 literally. Both use the same steps,
     since the error control sees ``lambda`` only.
     """
 
@@ -99,18 +115,25 @@ class Interpolating(GradientMethod):
     rtol: float | None = None
     atol: float | None = None
     mu: str = "steps"
+    grid: str = "forward"
 
     def __post_init__(self) -> None:
+        if self.grid not in ("forward", "adaptive"):
+            raise ValueError(f"interpolating: grid must be 'forward' or 'adaptive', got {self.grid!r}")
         if self.mu not in ("steps", "ode"):
             raise ValueError(f"interpolating: mu must be 'steps' or 'ode', got {self.mu!r}")
+        if self.grid == "forward" and self.mu != "steps":
+            raise ValueError("interpolating: mu='ode' applies to grid='adaptive' only")
 
     def value_and_grad(self, problem: Problem, p: Array, x0: Array, r: Array) -> ScenarioResult:
         fwd = self._forward(problem, p, x0, r, dense=True)
         J, status = final_cost(problem, fwd, r), status_of(fwd)
         t_start, phi_w = _backward_start(problem, status, fwd, p.dtype)
-        g, ok, stats = interpolating_backward(
-            problem, fwd, p, r, t_start, *self._tolerances(problem, self.rtol, self.atol), mu=self.mu, phi_weight=phi_w
-        )
+        tol = self._tolerances(problem, self.rtol, self.atol)
+        if self.grid == "forward":
+            g, ok, stats = forward_grid_backward(problem, fwd, p, r, t_start, *tol, phi_weight=phi_w)
+        else:
+            g, ok, stats = interpolating_backward(problem, fwd, p, r, t_start, *tol, mu=self.mu, phi_weight=phi_w)
         status = jnp.where((status == OK) & ~ok, BACKWARD_FAILED, status)
         return finalise(problem, J, g, status, fwd, stats)
 
