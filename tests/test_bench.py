@@ -32,7 +32,7 @@ def test_cli_bench_two_missile_scenarios(tmp_path, capsys):
         assert _positive(d["forward"][k]), k
     assert len(d["forward"]["times_s"]) == 2
     assert d["reference"]["n_failed"] == 0 and d["reference"]["rtol"] == 1e-10
-    assert set(d["methods"]) == set(METHODS)
+    assert set(d["methods"]) == set(METHODS) | {"interpolating-adaptive"}
     for name, m in d["methods"].items():
         for k in (*TIMES, "ratio_to_forward"):
             assert _positive(m[k]), (name, k)

@@ -46,6 +46,7 @@ def test_round_trip_through_toml(tmp_path):
         ("[policy]\nk_lb = [0.001, 0.3, 0.001]\n", "policy.k_lb\\[1\\] >= policy.k_ub\\[1\\]"),
         ("[policy]\nscaling = 1\n", "policy.scaling: expected true/false"),
         ("[gradient]\nmethod = \"adjoint\"\n", "gradient.method: unknown method 'adjoint'"),
+        ("[gradient]\ngrid = \"fixed\"\n", "gradient.grid: must be one of"),
         ("[experiment]\ndtype = \"float16\"\n", "experiment.dtype"),
         ("[solver]\nname = \"RK99\"\n", "solver.name: unknown diffrax solver 'RK99'"),
         ("[bfgs]\ninitial_step_norm = 0.0\n", "bfgs.initial_step_norm: must be > 0"),

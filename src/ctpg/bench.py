@@ -247,7 +247,8 @@ def to_json(result: Mapping[str, Any]) -> str:
 
 # ------------------------------------------------------------------- command
 def missile_setup(n_scenarios: int | None = None) -> tuple[Problem, np.ndarray, dict[str, GradientMethod], dict[str, Any]]:
-    """The paper's missile problem (config ``base``), its seed-0 Glorot point, the five methods, settings."""
+    """The paper's missile problem (config ``base``), its seed-0 Glorot point, the five methods
+    (``interpolating`` twice: on the forward grid and ``grid="adaptive"``), settings."""
     from ctpg import config as cfgmod
     from ctpg import experiment
     from ctpg.gradients import METHODS
@@ -262,6 +263,8 @@ def missile_setup(n_scenarios: int | None = None) -> tuple[Problem, np.ndarray, 
             raise ValueError(f"--scenarios must be between 1 and {n_all}, got {n_scenarios}")
         problem = problem.with_(scenarios=problem.scenarios.subset(range(n_scenarios)))
     methods = {name: get_method(name, dt=cfg.gradient.euler_dt) if name == "euler" else get_method(name) for name in METHODS}
+    # the paper's free backward solve beside the default, which steps on the forward grid
+    methods = {"interpolating": methods.pop("interpolating"), "interpolating-adaptive": Interpolating(grid="adaptive"), **methods}
     s = problem.solver
     settings = {
         "problem": "missile", "case": "base", "n_scenarios": len(problem.scenarios), "n_scenarios_full": n_all,

@@ -132,6 +132,7 @@ class SolverSection:
 class GradientSection:
     method: str = "interpolating"
     euler_dt: float = 1e-3
+    grid: str = "forward"  # interpolating's backward steps: "forward" (on the forward grid) or "adaptive"
 
     def check(self) -> None:
         from ctpg.gradients import METHODS
@@ -139,6 +140,7 @@ class GradientSection:
         if self.method not in METHODS:
             raise ConfigError(f"gradient.method: unknown method {self.method!r}; known: {', '.join(METHODS)}")
         _positive("gradient.euler_dt", self.euler_dt)
+        _one_of("gradient.grid", self.grid, ("forward", "adaptive"))
 
 
 @dataclasses.dataclass(frozen=True)

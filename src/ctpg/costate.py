@@ -234,18 +234,21 @@ def forward_grid_backward(
             _, _, gp = adjoint_products(problem, -t_node, s, p, r, local.evaluate(t_node))
             dmu = dmu + (w * h) * gp
         landed = keep & (tau_next == tau_end)
+        k_new = jnp.where(landed, k - 1, k)
+        dtau_new = proposal - jnp.where(keep, tau_next, tau)
         keep_ = lambda new, old: jnp.where(keep, new, old)  # noqa: E731
         return (
-            jnp.where(landed, k - 1, k),
+            k_new,
             keep_(tau_next, tau),
-            proposal - keep_(tau_next, tau),
+            dtau_new,
             keep_(lam_c, lam),
             keep_(mu + dmu, mu),
             jax.tree_util.tree_map(keep_, sstate_c, sstate),
             cstate,
             acc + keep,
             rej + ~keep,
-            failed | (result != dfx.RESULTS.successful) | (acc + rej + 1 >= max_attempts),
+            # a rejected step whose successor would fall below dtmin: step-size collapse
+            failed | (~keep & (result != dfx.RESULTS.successful)) | (acc + rej + 1 >= max_attempts),
         )
 
     carry = (n - 1, tau0, tau1 - tau0, lam_f, jnp.zeros_like(p), solver_state, control_state, zero, zero, jnp.zeros((), bool))

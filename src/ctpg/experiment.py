@@ -82,7 +82,8 @@ def build(cfg: ExperimentConfig, *, method: str | None = None, init: str | None 
         failure_gradient=cfg.cost.failure_gradient,
     )
     name = method or cfg.gradient.method
-    grad = get_method(name, dt=cfg.gradient.euler_dt) if name == "euler" else get_method(name)
+    options = {"euler": {"dt": cfg.gradient.euler_dt}, "interpolating": {"grid": cfg.gradient.grid}}.get(name, {})
+    grad = get_method(name, **options)
     phases: list[Adam | BFGS] = [ph for ph in (cfg.adam, cfg.bfgs) if ph.iterations > 0]
     return Built(problem, grad, phases)
 
