@@ -19,8 +19,8 @@ iteration boundary and resumed with an identical history.
   SciPy's ``minimize``) because ``minimize`` hides ``H`` between iterations,
   which makes checkpoint/resume impossible. Trial points with more failed
   scenarios than the current iterate are rejected by the line search. Where the
-  Wolfe search fails (an adaptive solver's cost is noisy at the 1e-5 level while the
-  adjoint gradient is accurate), a derivative-based search in the manner of
+  Wolfe search fails (an adaptive solver's cost jumps by 1e-5 relative and more
+  as the step sequence changes, while the adjoint gradient is accurate), a derivative-based search in the manner of
   Hager-Zhang's approximate Wolfe conditions is tried (accepting a cost rise up to
   ``noise_rtol |J|``), then both again along the restarted direction ``-H_0 g``. It stops on
   ``||g||_inf <= gtol``, on cost stagnation (relative decrease below ``ftol`` for
@@ -113,7 +113,7 @@ class BFGS:
     patience: int = 10
     c1: float = 1e-4
     c2: float = 0.9
-    noise_rtol: float = 1e-5
+    noise_rtol: float = 1e-4
     name: str = "bfgs"
 
     def __post_init__(self) -> None:
@@ -323,9 +323,12 @@ def _slope_search(
     Brackets a sign change of the slope ``phi'(a) = g(x + a d).d`` by doubling from
     ``a = 1``, then bisects until ``|phi'(a)| <= c2 |phi'(0)|``. The step is accepted
     when the cost has not risen by more than ``noise_rtol |J|`` and no scenario more
-    fails: with an adaptive solver the cost jumps by ~1e-5 relative as the step
-    sequence changes, while the adjoint gradient stays accurate, so the slope is the
-    more reliable guide once the decreases get that small.
+    fails: with an adaptive solver the cost jumps as the step sequence changes
+    (measured on the missile at J = 6.49: +1.4e-5 relative over a step of 1e-4 along
+    ``-g``, where the slope is still negative), while the adjoint gradient stays
+    accurate, so the slope is the more reliable guide once the decreases get that
+    small. With ``noise_rtol`` 1e-5 the base case stopped there ("line search
+    failed", J = 6.49); with the default 1e-4 it went on to J < 2.
     """
     slope0 = float(ev.grad @ d)
     lo, hi = 0.0, None
