@@ -174,8 +174,7 @@ def forward_grid_backward(
     (``rtol``/``atol``, diffrax's ``PIDController``), with the forward grid points
     as breakpoints: a step never crosses one, and a forward step whose length
     the controller accepts is taken whole (else in equal parts no longer than the
-    controller's proposal). On every accepted
-    (sub)step ``mu`` gets 3-point Gauss-Legendre with ``lambda`` from the step's
+    controller's proposal). On every accepted (sub)step ``mu`` gets 3-point Gauss-Legendre with ``lambda`` from the step's
     dense output and ``s`` from the forward interpolant of step ``k``.
 
     Why: the forward error control has already chosen steps that resolve the
@@ -247,8 +246,9 @@ def forward_grid_backward(
             cstate,
             acc + keep,
             rej + ~keep,
-            # a rejected step whose successor would fall below dtmin: step-size collapse
-            failed | (~keep & (result != dfx.RESULTS.successful)) | (acc + rej + 1 >= max_attempts),
+            # a rejected step whose successor would fall below dtmin (step-size collapse), or
+            # the step budget (max_steps attempts) spent before t_0
+            failed | (~keep & (result != dfx.RESULTS.successful)) | ((acc + rej + 1 >= max_attempts) & (k_new >= 0)),
         )
 
     carry = (n - 1, tau0, tau1 - tau0, lam_f, jnp.zeros_like(p), solver_state, control_state, zero, zero, jnp.zeros((), bool))
