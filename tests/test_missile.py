@@ -316,9 +316,9 @@ def test_interpolating_vs_direct_full_ensemble(problem, interp_cost, interp_grad
     np.testing.assert_allclose(float(interp_grad.J), float(interp_cost.J), rtol=1e-12)
     gi, gd = np.asarray(interp_grad.grad), np.asarray(direct.grad)
     rel = np.linalg.norm(gi - gd) / np.linalg.norm(gd)
-    assert rel < 1e-2  # observed 2.4e-3 (both carry O(rtol = 1e-3) discretisation error)
+    assert rel < 1e-2  # observed 1.3e-4 (2.4e-3 with grid='adaptive'; both carry O(rtol = 1e-3) discretisation error)
     bwd = np.asarray(interp_grad.per_scenario.bwd_accepted) + np.asarray(interp_grad.per_scenario.bwd_rejected)
-    assert bwd.max() < problem.solver.max_steps / 4  # observed <= 199
+    assert bwd.max() < problem.solver.max_steps / 4  # observed <= 240 (forward grid, subdivided where needed)
 
 
 def test_interpolating_vs_finite_differences(problem):
