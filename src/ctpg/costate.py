@@ -29,10 +29,10 @@ Three ways to get ``s(t)`` during the backward solve:
   through every Runge-Kutta stage (about 8x cheaper on the missile problem).
   ``mu="ode"`` keeps ``mu`` in the ODE state, Algorithm 1 to the letter.
 - :func:`forward_grid_backward` (the default of ``Interpolating``): the same
-  equations, integrated on the forward solve's own step grid (each forward step
-  tried whole, subdivided where the costate's error estimate asks for it; no
-  search in the interpolant, no dense costate buffer); ``mu`` by Gauss-Legendre
-  on each accepted step.
+  equations, integrated on the forward solve's own step grid (a forward step is
+  taken whole where the costate's step-size control allows it, subdivided where
+  not; no search in the interpolant, no dense costate buffer); ``mu`` by
+  Gauss-Legendre on each accepted step.
 - :func:`costate_backward` + :func:`gradient_quadrature`: ``lambda`` alone
   (dense), then ``mu`` as a separate adaptive quadrature over both interpolants.
 - :func:`backsolve_backward` (Chen et al. 2018): ``s`` re-integrated backwards

@@ -100,8 +100,9 @@ class Interpolating(GradientMethod):
     ``grid`` chooses the backward pass's steps:
 
     - ``"forward"`` (default): the forward solve's own step grid, backwards, with the same
-      Runge-Kutta method; each forward step is tried whole and subdivided where the
-      costate's error estimate asks for it (:func:`ctpg.costate.forward_grid_backward`).
+      Runge-Kutta method and the costate's own error control; a forward step is taken
+      whole where the step-size controller allows its length and subdivided where it does
+      not (:func:`ctpg.costate.forward_grid_backward`).
     - ``"adaptive"``: a free error-controlled backward solve (the paper's Algorithm 1).
 
     Both control the costate's error with ``rtol``/``atol`` (default: the forward ones).
