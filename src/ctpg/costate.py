@@ -130,6 +130,26 @@ def dense_state(sol: dfx.Solution, t: Array) -> Array:
     return _local_evaluate(interp, _interval(interp, t), t)
 
 
+def _gauss_legendre(
+    problem: Problem,
+    p: Array,
+    r: Array,
+    t_a: Array,
+    t_b: Array,
+    state_at: Callable[[Array], Array],
+    costate_at: Callable[[Array], Array],
+) -> Array:
+    """``int_{t_b}^{t_a} (L_p + lambda^T F_p) dt`` on one step by 3-point Gauss-Legendre,
+    with ``s = state_at(t)`` and ``lambda = costate_at(t)``."""
+    h = t_a - t_b
+    total = jnp.zeros_like(p)
+    for c, w in zip(_GL_NODES, _GL_WEIGHTS):
+        t = t_a - c * h
+        _, _, gp = adjoint_products(problem, t, state_at(t), p, r, costate_at(t))
+        total = total + (w * h) * gp
+    return total
+
+
 def step_quadrature(problem: Problem, fwd: dfx.Solution, bwd: dfx.Solution, p: Array, r: Array) -> Array:
     """``int_{t_0}^{t_f} (L_p + lambda^T F_p) dt`` on the backward solve's own steps.
 
@@ -144,14 +164,10 @@ def step_quadrature(problem: Problem, fwd: dfx.Solution, bwd: dfx.Solution, p: A
     n_steps = jnp.maximum(bi.ts_size - 1, 0)
 
     def body(k: Array, mu: Array) -> Array:
-        a, b = ts[k], ts[k + 1]
-        h = a - b  # > 0: the step runs from a down to b
-        for c, w in zip(_GL_NODES, _GL_WEIGHTS):
-            t = a - c * h
-            s = dense_state(fwd, t)[:n_s]
-            _, _, gp = adjoint_products(problem, t, s, p, r, _local_evaluate(bi, k, t))
-            mu = mu + (w * h) * gp
-        return mu
+        # the step runs from ts[k] down to ts[k + 1]
+        return mu + _gauss_legendre(
+            problem, p, r, ts[k], ts[k + 1], lambda t: dense_state(fwd, t)[:n_s], lambda t: _local_evaluate(bi, k, t)
+        )
 
     return jax.lax.fori_loop(0, n_steps, body, jnp.zeros_like(p))
 
@@ -225,13 +241,9 @@ def forward_grid_backward(
             tau, tau_next, lam, lam_c, k, lam_err, error_order, cstate
         )
         local = solver.interpolation_cls(t0=tau, t1=tau_next, **info)
-        h = tau_next - tau
-        dmu = jnp.zeros_like(mu)
-        for node, w in zip(_GL_NODES, _GL_WEIGHTS):
-            t_node = tau + node * h
-            s = _local_evaluate(fi, k, -t_node)[:n_s]
-            _, _, gp = adjoint_products(problem, -t_node, s, p, r, local.evaluate(t_node))
-            dmu = dmu + (w * h) * gp
+        dmu = _gauss_legendre(
+            problem, p, r, -tau, -tau_next, lambda t: _local_evaluate(fi, k, t)[:n_s], lambda t: local.evaluate(-t)
+        )
         landed = keep & (tau_next == tau_end)
         k_new = jnp.where(landed, k - 1, k)
         dtau_new = proposal - jnp.where(keep, tau_next, tau)
