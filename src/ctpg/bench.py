@@ -45,7 +45,7 @@ import numpy as np
 from ctpg import rundir
 from ctpg.ensemble import Ensemble, EnsembleResult, check_parameters
 from ctpg.forward import STATUS_NAMES
-from ctpg.gradients import Direct, GradientMethod, Interpolating, get_method
+from ctpg.gradients import Direct, GradientMethod, Interpolating
 from ctpg.problem import Problem
 
 REFERENCE_RTOL = 1e-10
@@ -262,7 +262,7 @@ def missile_setup(n_scenarios: int | None = None) -> tuple[Problem, np.ndarray, 
         if not 1 <= n_scenarios <= n_all:
             raise ValueError(f"--scenarios must be between 1 and {n_all}, got {n_scenarios}")
         problem = problem.with_(scenarios=problem.scenarios.subset(range(n_scenarios)))
-    methods = {name: get_method(name, dt=cfg.gradient.euler_dt) if name == "euler" else get_method(name) for name in METHODS}
+    methods = {name: experiment.method_for(cfg, name) for name in METHODS}
     # the paper's free backward solve beside the default, which steps on the forward grid
     methods = {"interpolating": methods.pop("interpolating"), "interpolating-adaptive": Interpolating(grid="adaptive"), **methods}
     s = problem.solver

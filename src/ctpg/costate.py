@@ -99,10 +99,6 @@ def _stats(sol: dfx.Solution) -> tuple[Array, Array]:
     return sol.stats["num_accepted_steps"], sol.stats["num_rejected_steps"]
 
 
-def _ok(sol: dfx.Solution) -> Array:
-    return succeeded(sol)
-
-
 # 3-point Gauss-Legendre rule on [0, 1]: exact for polynomials of degree <= 5.
 _GL_NODES = (0.5 - 0.1 * 15**0.5, 0.5, 0.5 + 0.1 * 15**0.5)
 _GL_WEIGHTS = (5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0)
@@ -190,8 +186,9 @@ def forward_grid_backward(
     (``rtol``/``atol``, diffrax's ``PIDController``), with the forward grid points
     as breakpoints: a step never crosses one, and a forward step whose length
     the controller accepts is taken whole (else in equal parts no longer than the
-    controller's proposal). On every accepted (sub)step ``mu`` gets 3-point Gauss-Legendre with ``lambda`` from the step's
-    dense output and ``s`` from the forward interpolant of step ``k``.
+    controller's proposal). On every accepted (sub)step ``mu`` gets 3-point
+    Gauss-Legendre with ``lambda`` from the step's dense output and ``s`` from the
+    forward interpolant of step ``k``.
 
     Why: the forward error control has already chosen steps that resolve the
     closed loop's time scales (the costate equation is linear with the same
@@ -210,8 +207,7 @@ def forward_grid_backward(
     taus = -fi.ts  # tau = -t: increasing along the backward pass
     n = jnp.where(t_start > problem.t_span[0], jnp.maximum(fi.ts_size - 1, 0), 0)
     solver = make_solver(problem.solver.solver)
-    dtype = p.dtype
-    step_control = controller(problem, dtype, rtol, atol)
+    step_control = controller(problem, p.dtype, rtol, atol)
 
     def field(tau: Array, lam: Array, k: Array) -> Array:
         t = -tau
@@ -290,7 +286,7 @@ def interpolating_backward(
     n_s = problem.n_s
     if mu == "steps":
         bwd = costate_backward(problem, fwd, p, r, t_start, rtol, atol, phi_weight)
-        return step_quadrature(problem, fwd, bwd, p, r), _ok(bwd), _stats(bwd)
+        return step_quadrature(problem, fwd, bwd, p, r), succeeded(bwd), _stats(bwd)
     if mu != "ode":
         raise ValueError(f"interpolating: mu must be 'steps' or 'ode', got {mu!r}")
 
@@ -304,7 +300,7 @@ def interpolating_backward(
     w_f = (terminal_costate(problem, sf, r, phi_weight), jnp.zeros_like(p))
     sol = _backward_solve(problem, field, w_f, t_start, rtol, atol, norm=lambda w: optx.rms_norm(w[0]))
     mu0 = sol.ys[1][-1]
-    return mu0, _ok(sol), _stats(sol)
+    return mu0, succeeded(sol), _stats(sol)
 
 
 def costate_backward(
@@ -347,7 +343,7 @@ def gradient_quadrature(
         return -gp
 
     sol = _backward_solve(problem, field, jnp.zeros_like(p), t_start, rtol, atol, norm=optx.rms_norm)
-    return sol.ys[-1], _ok(sol), _stats(sol)
+    return sol.ys[-1], succeeded(sol), _stats(sol)
 
 
 def backsolve_backward(
@@ -369,4 +365,4 @@ def backsolve_backward(
     sol = _backward_solve(
         problem, field, w_f, t_start, rtol, atol, norm=lambda w: optx.rms_norm((w[0], w[1]))
     )
-    return sol.ys[2][-1], sol.ys[0][-1], _ok(sol), _stats(sol)
+    return sol.ys[2][-1], sol.ys[0][-1], succeeded(sol), _stats(sol)

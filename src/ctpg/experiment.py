@@ -81,11 +81,15 @@ def build(cfg: ExperimentConfig, *, method: str | None = None, init: str | None 
         cost=dataclasses.replace(problem.cost, regulariser=L2Regulariser(cfg.cost.regulariser) if cfg.cost.regulariser else None),
         failure_gradient=cfg.cost.failure_gradient,
     )
-    name = method or cfg.gradient.method
-    options = {"euler": {"dt": cfg.gradient.euler_dt}, "interpolating": {"grid": cfg.gradient.grid}}.get(name, {})
-    grad = get_method(name, **options)
     phases: list[Adam | BFGS] = [ph for ph in (cfg.adam, cfg.bfgs) if ph.iterations > 0]
-    return Built(problem, grad, phases)
+    return Built(problem, method_for(cfg, method), phases)
+
+
+def method_for(cfg: ExperimentConfig, name: str | None = None) -> GradientMethod:
+    """The gradient method ``name`` (default: the config's) with its options from ``[gradient]``."""
+    name = name or cfg.gradient.method
+    options = {"euler": {"dt": cfg.gradient.euler_dt}, "interpolating": {"grid": cfg.gradient.grid}}.get(name, {})
+    return get_method(name, **options)
 
 
 # ----------------------------------------------------------------------- train
