@@ -1,6 +1,7 @@
 """Run-directory files: atomic writes, history round trip, parameter files, checkpoints."""
 
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -86,7 +87,6 @@ def test_a_damaged_checkpoint_falls_back_to_the_previous_one(tmp_path, damage):
 
 def test_run_lock_refuses_a_live_owner_and_takes_over_a_dead_one(tmp_path):
     import subprocess
-    import sys
 
     with rundir.RunLock(tmp_path) as lock:
         assert (tmp_path / ".lock").read_text().strip() == str(__import__("os").getpid()) and lock.owned
@@ -109,6 +109,8 @@ def test_run_lock_refuses_a_live_owner_and_takes_over_a_dead_one(tmp_path):
 def test_meta_records_versions_and_git():
     m = rundir.meta()
     assert m["packages"]["jax"] and m["packages"]["diffrax"] and "revision" in m["git"]
+    if sys.platform == "linux":  # the model name from /proc/cpuinfo, as lscpu shows it
+        assert isinstance(m["cpu"], str) and m["cpu"]
 
 
 def test_a_damaged_checkpoint_is_not_kept_as_the_previous_one(tmp_path):

@@ -184,6 +184,8 @@ BAD_SETTINGS = [
     (Adam, {"b2": 1.0}, "adam.b2: must lie in [0, 1), got 1.0"),
     (Adam, {"iterations": -1}, "adam.iterations: must be >= 0, got -1"),
     (Adam, {"max_backtracks": -1}, "adam.max_backtracks: must be >= 0, got -1"),
+    (Adam, {"clip_norm": -1.0}, "adam.clip_norm: must be >= 0 (0: no clipping), got -1.0"),
+    (Adam, {"clip_norm": float("inf")}, "adam.clip_norm: must be finite, got inf"),
     (BFGS, {"initial_step_norm": 0.0}, "bfgs.initial_step_norm: must be > 0, got 0.0"),
     (BFGS, {"initial_step_norm": float("inf")}, "bfgs.initial_step_norm: must be finite, got inf"),
     (BFGS, {"gtol": 0.0}, "bfgs.gtol: must be > 0, got 0.0"),
@@ -212,7 +214,7 @@ def test_every_phase_rule_names_section_field_reason_and_value(cls, settings, me
 def test_phases_are_frozen_picklable_modules_with_a_class_name():
     assert (Adam.name, BFGS.name) == ("adam", "bfgs") and Adam().name == "adam"
     assert [f.name for f in dataclasses.fields(Adam)] == ["learning_rate", "b1", "b2", "eps", "iterations", "max_backtracks",
-                                                         "batch", "batch_seed"]
+                                                         "batch", "batch_seed", "clip_norm"]
     assert [f.name for f in dataclasses.fields(BFGS)] == [
         "iterations", "initial_step_norm", "gtol", "ftol", "patience", "c1", "c2", "noise_rtol", "rescale"]
     assert Phase is AbstractPhase and isinstance(Adam(), AbstractPhase) and isinstance(BFGS(), eqx.Module)
@@ -366,3 +368,31 @@ def test_bfgs_rescale_sets_h0_from_the_first_step():
     for r in runs.values():
         np.testing.assert_allclose(r.p_final, 0.0, atol=1e-9)
     assert runs[True].state.evaluations < runs[False].state.evaluations
+
+
+def test_adam_clip_norm_keeps_one_outlying_gradient_out_of_the_second_moment():
+    """``J = |p|^2 / 2`` from ``p0 = (1, 1)`` (gradient norm sqrt(2)), with the first gradient
+    inflated 10^4 times (a far-from-tuned initial network). Clipped to the true norm, that
+    gradient is the true one again, so the run equals the run without the outlier exactly;
+    unclipped, Adam's second moment keeps the outlier and the iterate barely moves."""
+    calls = []
+
+    def quad(p, outlier):
+        calls.append(1)
+        g = p * (1e4 if outlier and len(calls) == 1 else 1.0)
+        return Evaluation(J=float(p @ p / 2), grad=g)
+
+    def run(outlier, clip):
+        calls.clear()
+        res = optimise(lambda p: quad(p, outlier), np.ones(2), [Adam(learning_rate=0.05, iterations=40, clip_norm=clip)])
+        return res.p_final, res.history
+
+    clean, h_clean = run(False, 0.0)
+    clipped, h_clipped = run(True, float(np.sqrt(2.0)))
+    poisoned, h_poisoned = run(True, 0.0)
+    np.testing.assert_allclose(clipped, clean, rtol=1e-12)
+    assert [r.J for r in h_clipped] == pytest.approx([r.J for r in h_clean], rel=1e-12)
+    assert np.linalg.norm(clean) < 0.2  # steps of up to 0.05 from |p| = 1.41 to about the step size
+    assert np.linalg.norm(poisoned) > 0.9
+    moved = np.sqrt(2 * h_poisoned[20].J) - np.sqrt(2 * h_poisoned[40].J)
+    assert moved < 0.1  # 20 steps of up to 0.05 each: the outlier shrinks them about 20 times

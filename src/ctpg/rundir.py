@@ -105,6 +105,21 @@ def package_versions() -> dict[str, str | None]:
     return out
 
 
+def cpu_model() -> str | None:
+    """The CPU's model name (Linux's ``/proc/cpuinfo``; else ``platform.processor()``), or None.
+
+    Recorded because XLA compiles for the host's instruction set: the same run on another CPU
+    agrees to rounding only, and adaptive step sequences amplify that (docs/run-notes.md).
+    """
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or None
+
+
 def meta(extra: dict[str, Any] | None = None) -> dict[str, Any]:
     return {
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
@@ -113,6 +128,7 @@ def meta(extra: dict[str, Any] | None = None) -> dict[str, Any]:
         "platform": platform.platform(),
         "machine": platform.machine(),
         "cpu_count": os.cpu_count(),
+        "cpu": cpu_model(),
         "packages": package_versions(),
         "git": git_revision(),
         **(extra or {}),

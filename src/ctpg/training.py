@@ -143,6 +143,13 @@ class Adam(AbstractPhase):
     the whole ensemble once more (one extra record); time per iteration scales with ``batch``,
     not with the ensemble. ``batch = 0`` (default), or ``batch >=`` the ensemble size, uses
     every scenario.
+
+    ``clip_norm > 0`` caps the gradient's 2-norm at ``clip_norm`` before Adam sees it
+    (``optax.clip_by_global_norm``). Without it one outlying gradient, typically the first
+    one, at an initial network whose loops are far from tuned (10 to 10^4 times the
+    gradients that follow on the missile), fills the second-moment estimate for hundreds
+    of iterations (``b2 = 0.999``) and shrinks every later step by the same factor.
+    ``0`` (default, the paper's setting) clips nothing.
     """
 
     learning_rate: float = 0.01
@@ -153,6 +160,7 @@ class Adam(AbstractPhase):
     max_backtracks: int = 1
     batch: int = 0
     batch_seed: int = 0
+    clip_norm: float = 0.0
     name: ClassVar[str] = "adam"
 
     def __check_init__(self) -> None:
@@ -164,6 +172,8 @@ class Adam(AbstractPhase):
         require(self.iterations >= 0, ValueError, "adam", "iterations", "must be >= 0", self.iterations)
         require(self.max_backtracks >= 0, ValueError, "adam", "max_backtracks", "must be >= 0", self.max_backtracks)
         require(self.batch >= 0, ValueError, "adam", "batch", "must be >= 0 (0: every scenario)", self.batch)
+        require(self.clip_norm >= 0, ValueError, "adam", "clip_norm", "must be >= 0 (0: no clipping)", self.clip_norm)
+        require(bool(np.isfinite(self.clip_norm)), ValueError, "adam", "clip_norm", "must be finite", self.clip_norm)
 
     def minibatch(self, iteration: int, n: int) -> np.ndarray | None:
         """The scenario indices of Adam iteration ``iteration`` (sorted), or None for all ``n``."""
@@ -175,6 +185,8 @@ class Adam(AbstractPhase):
     def run(self, drv: _Driver) -> str:
         st = drv.state
         opt = optax.adam(self.learning_rate, b1=self.b1, b2=self.b2, eps=self.eps)
+        if self.clip_norm > 0:  # (without clipping the state keeps the paper schedule's layout)
+            opt = optax.chain(optax.clip_by_global_norm(self.clip_norm), opt)
         if st.phase_state is None:
             st.phase_state = {"opt_state": jax.tree_util.tree_map(np.asarray, opt.init(jnp.asarray(st.p)))}
         n = drv.n_scenarios
