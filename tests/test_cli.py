@@ -177,6 +177,19 @@ def test_console_script_is_installed():
     assert res.returncode == 0 and "train" in res.stdout and "reproduce" in res.stdout
 
 
+def test_help_lists_every_built_in_problem_case_and_schedule(capsys):
+    """The --case/--schedule help comes from config.BUILTIN, so a new case cannot be left out."""
+    from ctpg.config import BUILTIN
+
+    with pytest.raises(SystemExit):
+        cli.main(["train", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for name, b in BUILTIN.items():
+        assert f"{name}: {', '.join(b.cases)}" in text
+        if b.schedules:
+            assert f"{name}: {', '.join(b.schedules)}" in text
+
+
 def test_train_with_a_schedule_and_a_target(tmp_path, capsys, small_config):
     """``--schedule fast`` takes the shipped schedule (recorded in config.toml); a target already
     met at the initial point ends the run there, with the evaluations to it in summary.json."""

@@ -408,12 +408,13 @@ def test_plant_parameters_scale_the_coefficients_and_the_actuator():
 def test_nominal_cost_and_gradient_unchanged(interp_grad):
     """At the Glorot point of seed 0 the 108-scenario J is the value computed before plant
     parameters existed (commit 1e3c751: 275.523790554887): nominal parameters enter as
-    constants that XLA folds away. The same bits on the CPU where it was recorded (an Intel Xeon);
-    XLA's code for another CPU (an AMD EPYC with AVX2 and no AVX-512: 275.52378425350526) differs
-    in the last bits, which the adaptive step sequence amplifies to 2.3e-8 relative, hence ``rel=1e-6``:
-    far below what any change of the model or the cost moves."""
+    constants that XLA folds away. The same bits on the CPU where it was recorded (an Intel
+    Xeon); XLA's code for another CPU (an AMD EPYC with AVX2 and no AVX-512) differs in the last
+    bits, which the adaptive step sequences amplify: J = 275.52378425350526 there (2.3e-8
+    relative) and the gradient norm 3517.1555371314544 (5.1e-6; the costate solve's own error
+    is about 1e-4). Hence the tolerances, far below what a change of the model or cost moves."""
     assert float(interp_grad.J) == pytest.approx(275.523790554887, rel=1e-6)
-    assert float(interp_grad.grad_norm) == pytest.approx(3517.137501090008, rel=1e-6)
+    assert float(interp_grad.grad_norm) == pytest.approx(3517.137501090008, rel=1e-4)
 
 
 def test_uncertain_ensemble_cost_matches_single_parameter_runs(problem):

@@ -278,17 +278,22 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return bench.main(args)
 
 
-PROBLEM_HELP = ("the problem: a built-in name (missile, pendulum, wing_rock), package.module:factory, or "
-                "path/to/file.py:factory (a function taking the config's [problem] table as keyword arguments "
-                "and returning a ctpg.Problem)")
+def _builtin_help(what: str) -> str:
+    """``"missile: base, unscaled, ...; wing_rock: ..."``: the built-in problems' cases or
+    schedules (``what``), from :data:`ctpg.config.BUILTIN`, the first of each the default."""
+    from ctpg.config import BUILTIN
+
+    return "; ".join(f"{name}: {', '.join(getattr(b, what))}" for name, b in BUILTIN.items() if getattr(b, what))
 
 
 def _common(p: argparse.ArgumentParser, method: bool = True) -> None:
-    from ctpg.config import METHOD_NAMES
+    from ctpg.config import BUILTIN, METHOD_NAMES
 
-    p.add_argument("problem", metavar="PROBLEM", help=PROBLEM_HELP)
-    p.add_argument("--case", help="a built-in problem's preset (missile: base, unscaled, discrete, constant, robust, lpv, "
-                                    "lpv_sparse; wing_rock: default, constant, baseline; default: the first)")
+    p.add_argument("problem", metavar="PROBLEM",
+                   help=f"the problem: a built-in name ({', '.join(BUILTIN)}), package.module:factory, or "
+                   "path/to/file.py:factory (a function taking the config's [problem] table as keyword arguments "
+                   "and returning a ctpg.Problem)")
+    p.add_argument("--case", help=f"a built-in problem's preset ({_builtin_help('cases')}; default: the first)")
     p.add_argument("--config", metavar="FILE", help="TOML file merged over the problem's (case's) config")
     p.add_argument("--seed", type=int, help="policy initialisation seed (default: config, 0)")
     p.add_argument("--dtype", choices=["float64", "float32"], help="floating-point precision (default: float64)")
@@ -309,8 +314,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="run directory (default: runs/PROBLEM-CASE-TIMESTAMP)")
     p.add_argument("--adam-iters", type=int, metavar="N", help="Adam iterations (default: config)")
     p.add_argument("--bfgs-iters", type=int, metavar="N", help="BFGS iterations at most (default: config)")
-    p.add_argument("--schedule", help="a built-in problem's shipped optimiser schedule (missile: paper, the default, as in "
-                   "the paper's Table 2; fast, fewer evaluations to the paper's J, with target_J set)")
+    p.add_argument("--schedule", help=f"a built-in problem's shipped optimiser schedule ({_builtin_help('schedules')}; "
+                   "default: the first, the paper's Table 2; fast: the paper's J in fewer evaluations, see docs/benchmarks.md)")
     p.add_argument("--resume", action="store_true",
                    help="continue the run in --out with its own config; only --adam-iters/--bfgs-iters may change (extend a finished run)")
     p.add_argument("--stop-after", type=int, metavar="N", help="stop cleanly after N iterations (continue later with --resume)")
