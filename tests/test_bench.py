@@ -21,9 +21,9 @@ def _positive(v):
 
 def test_cli_bench_two_missile_scenarios(tmp_path, capsys):
     out = tmp_path / "b.json"
-    # three methods keep the test short (every method's gradient is checked in test_gradients.py;
+    # two methods keep the test short (every method's gradient is checked in test_gradients.py;
     # the default set, all of METHOD_NAMES and interpolating-adaptive, in test_default_method_set)
-    assert cli.main(["bench", "--scenarios", "2", "--repeats", "2", "--methods", "interpolating,direct,euler", "--json", str(out)]) == 0
+    assert cli.main(["bench", "--scenarios", "2", "--repeats", "2", "--methods", "interpolating,euler", "--json", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "rel grad err" in printed and "interpolating" in printed
     d = json.loads(out.read_text())
@@ -34,7 +34,7 @@ def test_cli_bench_two_missile_scenarios(tmp_path, capsys):
         assert _positive(d["forward"][k]), k
     assert len(d["forward"]["times_s"]) == 2
     assert d["reference"]["n_failed"] == 0 and d["reference"]["rtol"] == 1e-10
-    assert list(d["methods"]) == ["interpolating", "direct", "euler"]
+    assert list(d["methods"]) == ["interpolating", "euler"]
     for name, m in d["methods"].items():
         for k in (*TIMES, "ratio_to_forward"):
             assert _positive(m[k]), (name, k)
@@ -44,7 +44,7 @@ def test_cli_bench_two_missile_scenarios(tmp_path, capsys):
             assert isinstance(m[k], int) and m[k] >= 0, (name, k)
         assert m["fwd_accepted"] > 0
         assert 0 <= m["n_failed"] <= 2
-    for name in ("interpolating", "direct", "euler"):
+    for name in ("interpolating", "euler"):
         assert _positive(d["methods"][name]["rel_grad_error"]), name
         assert d["methods"][name]["n_failed"] == 0, name
     assert d["methods"]["interpolating"]["rel_grad_error"] < 1e-1

@@ -147,6 +147,7 @@ def test_schedules_are_merged_over_the_case_and_recorded(tmp_path):
     assert paper.experiment.schedule == "paper" and paper.training.target_J is None
     assert paper.adam == cfgmod.load("missile", "base", schedule="paper").adam  # the case's own settings
     assert fast.experiment.schedule == "fast" and fast.training.target_J == 1.993292
+    assert (fast.adam.clip_norm, paper.adam.clip_norm, fast.bfgs.rescale) == (100.0, 0.0, True)
     assert fast.experiment.case == "base" and fast.problem == paper.problem
     # the resolved config, written to a run directory and read back, is the same run
     path = tmp_path / "config.toml"

@@ -146,7 +146,7 @@ class Adam(AbstractPhase):
 
     ``clip_norm > 0`` caps the gradient's 2-norm at ``clip_norm`` before Adam sees it
     (``optax.clip_by_global_norm``). Without it one outlying gradient, typically the first
-    one, at an initial network whose loops are far from tuned (10 to 10^4 times the
+    one, at an initial network whose loops are far from tuned (70 to 10^4 times the
     gradients that follow on the missile), fills the second-moment estimate for hundreds
     of iterations (``b2 = 0.999``) and shrinks every later step by the same factor.
     ``0`` (default, the paper's setting) clips nothing.
