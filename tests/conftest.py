@@ -8,12 +8,7 @@ import tempfile
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 # One host device in the test process (ctpg's CLI would otherwise ask for one per core);
 # the multi-device path is tested in a subprocess (test_ensemble.py).
-def xla_flags(devices: int) -> str:
-    """XLA_FLAGS for a test's subprocess with ``devices`` host devices."""
-    return f"--xla_force_host_platform_device_count={devices}"
-
-
-os.environ.setdefault("XLA_FLAGS", xla_flags(1))
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
 # JAX's persistent compilation cache, fresh for each session, shared by the pytest-xdist workers
 # and the subprocesses the CLI tests start (they inherit the environment): a function compiled
 # once (the small pendulum's training step, say) is loaded, not compiled again, by the next test
@@ -25,7 +20,7 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _JAX_CACHE
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
-import jax  # noqa: E402
+import jax
 
 jax.config.update("jax_enable_x64", True)
 

@@ -11,7 +11,6 @@ from pathlib import Path
 import jax
 import pytest
 
-from conftest import xla_flags
 from ctpg import cli, experiment
 from ctpg import config as cfgmod
 from ctpg.distributed import DistributedError, Launch, detected, from_args, initialize, parse_address
@@ -47,7 +46,7 @@ def history(path):
 
 def launch_two(args, cwd):
     """``ctpg ARGS`` as processes 0 and 1 of a two-process run (one host device each); their outputs."""
-    env = {**os.environ, "XLA_FLAGS": xla_flags(1),
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=1",
            "PYTHONPATH": os.pathsep.join(filter(None, [SRC, os.environ.get("PYTHONPATH")]))}
     flags = ["--coordinator", f"127.0.0.1:{free_port()}", "--num-processes", "2", "--process-id"]
     procs = [subprocess.Popen([sys.executable, "-m", "ctpg.cli", *args, *flags, str(i)], cwd=cwd, env=env, text=True,

@@ -16,7 +16,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import trained_run, xla_flags
+from conftest import trained_run
 from ctpg import cli, rundir
 
 SMALL = """
@@ -49,7 +49,7 @@ def reference(tmp_path_factory, small_config):
 def start(out, small_config):
     cmd = [sys.executable, "-m", "ctpg.cli", "train", "pendulum", "--config", small_config, "--out", str(out), "--no-progress"]
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "XLA_FLAGS": xla_flags(1)})
+                            env={**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=1"})
 
 
 def wait_for_iteration(proc, out, k, timeout=120.0):
@@ -66,7 +66,7 @@ def wait_for_iteration(proc, out, k, timeout=120.0):
     raise AssertionError("no checkpoint in time")
 
 
-def test_sigkill_at_a_random_iteration_then_resume_is_bit_identical(tmp_path, small_config, reference):
+def test_sigkill_mid_run_then_resume_is_bit_identical(tmp_path, small_config, reference):
     k = 25  # inside Adam's 60 iterations, with time to spare before the run ends (BFGS resumes: test_training.py)
     out = tmp_path / "killed"
     proc = start(out, small_config)
