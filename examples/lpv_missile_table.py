@@ -18,7 +18,7 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 
 from ctpg import load_run  # noqa: E402
-from ctpg.systems.missile_lpv import gain_table  # noqa: E402
+from ctpg.systems.missile.lpv import gain_table  # noqa: E402
 
 BASE = Path(__file__).resolve().parents[1] / "docs" / "results" / "summary_base.json"
 

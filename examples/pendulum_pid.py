@@ -11,8 +11,8 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 
-from ctpg.policies import MLP, Bounded  # noqa: E402
-from ctpg.structures import PID  # noqa: E402
+from ctpg.model.policies import MLP, Bounded  # noqa: E402
+from ctpg.model.structures import PID  # noqa: E402
 
 
 class Pendulum:

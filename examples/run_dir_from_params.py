@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ctpg import config as cfgmod
-from ctpg.rundir import save_params
+from ctpg.runs import config as cfgmod
+from ctpg.runs.rundir import save_params
 
 
 def main(problem: str, case: str, params: str, out: str) -> None:

@@ -17,8 +17,8 @@ import jax
 import jax.numpy as jnp
 
 import ctpg
-from ctpg.policies import MLP, Bounded
-from ctpg.structures import AbstractStructure
+from ctpg.model.policies import MLP, Bounded
+from ctpg.model.structures import AbstractStructure
 
 
 class MassSpringDamper:

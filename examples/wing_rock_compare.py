@@ -21,7 +21,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ctpg import config, load_run  # noqa: E402
+from ctpg import load_run  # noqa: E402
+from ctpg.runs import config  # noqa: E402
 from ctpg.systems.wing_rock import N_THETA, compare  # noqa: E402
 
 

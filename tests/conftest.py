@@ -27,9 +27,9 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from ctpg.config import method_class  # noqa: E402
-from ctpg.ensemble import Ensemble  # noqa: E402
-from ctpg.gradients import Interpolating  # noqa: E402
+from ctpg.runs.config import method_class  # noqa: E402
+from ctpg.solve.ensemble import Ensemble  # noqa: E402
+from ctpg.solve.gradients import Interpolating  # noqa: E402
 from ctpg.systems.linear import lqr_problem  # noqa: E402
 from ctpg.systems.pendulum import pendulum_problem  # noqa: E402
 
@@ -101,7 +101,7 @@ def pendulum_p():
 
 def trained_run(tmp_path_factory, argv):
     """Run ``ctpg train`` with ``argv`` (the problem and its options) into a fresh folder; its path."""
-    from ctpg import cli
+    from ctpg.cli import main as cli
 
     out = tmp_path_factory.mktemp("runs") / "run"
     assert cli.main(["train", *argv, "--out", str(out), "--no-progress"]) == 0
@@ -125,7 +125,7 @@ def directional_fd(cost, p, d, h):
 def check_against_direct_and_fd(problem, p, ref, *, j_rtol, g_rtol, g_atol, fd_rtol, seed=1, h=1e-4):
     """The interpolating ensemble at ``p`` against the ``direct`` result ``ref`` (J to ``j_rtol``, gradient to
     ``g_rtol``/``g_atol``) and its gradient along a seeded random direction against :func:`directional_fd`."""
-    from ctpg.gradients import Interpolating
+    from ctpg.solve.gradients import Interpolating
 
     ens = Ensemble(problem, Interpolating(), devices=1)
     res = ens(p)

@@ -1,4 +1,5 @@
-"""ctpg.analysis: linearisation by jacfwd, loops, margins against known answers, operating points, the report."""
+"""ctpg.solve.linearise, ctpg.signoff.margins, ctpg.signoff.operating_points and ctpg.reporting.analysis: linearisation by
+jacfwd, loops, margins against known answers, operating points, the report."""
 
 import json
 import math
@@ -9,9 +10,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ctpg import analysis
-from ctpg.analysis import AnalysisError
-from ctpg.policies import Constant
+from ctpg.model.policies import Constant
+from ctpg.model.system import System
+from ctpg.reporting.analysis import write_analysis
+from ctpg.signoff.margins import Case, analyse, analyse_cases, margins, worst
+from ctpg.signoff.operating_points import OperatingPoints, operating_points
+from ctpg.solve.linearise import AnalysisError, linearise, to_control
+from ctpg.systems import missile as missile_system
+from ctpg.systems import pendulum as pendulum_system
 from ctpg.systems.linear import lqr_problem
 from ctpg.systems.pendulum import pendulum_problem
 
@@ -23,7 +29,7 @@ def _loop(k):
 @pytest.mark.parametrize("k", [0.5, 1.5])
 def test_margins_known_answer(k):
     """L = 2k/(s(s+1)(s+2)): phase crossover at sqrt(2) rad/s, gain margin 3/k; PM, w_c, delay margin from L(jw) by numpy."""
-    m = analysis.margins(_loop(k))
+    m = margins(_loop(k))
     assert m["w180_rad_s"] == pytest.approx(math.sqrt(2.0), rel=1e-9)
     assert m["gm_db"] == pytest.approx(20 * math.log10(3.0 / k), abs=1e-9)
     Ljw = lambda w: 2 * k / (1j * w * (1j * w + 1) * (1j * w + 2))
@@ -36,7 +42,7 @@ def test_margins_known_answer(k):
 
 
 def test_infinite_margins_are_none_in_json():
-    m = analysis.margins(control.ss(control.tf([0.5], [1.0, 1.0])))  # |L| < 1 everywhere, phase > -90 deg
+    m = margins(control.ss(control.tf([0.5], [1.0, 1.0])))  # |L| < 1 everywhere, phase > -90 deg
     assert m["gm_db"] is None and m["w180_rad_s"] is None and m["pm_deg"] is None and m["wc_rad_s"] is None
     assert json.loads(json.dumps(m, allow_nan=False))["gm_db"] is None
 
@@ -56,18 +62,18 @@ def _jacobian_poles(problem, p, s, r):
 
 
 def test_scheduled_closed_loop_poles_are_the_jacobian_eigenvalues(pendulum, pendulum_p):
-    lin = analysis.linearise(pendulum, pendulum_p, 0.0, POINT["s"], POINT["r"], gains="scheduled")
+    lin = linearise(pendulum, pendulum_p, 0.0, POINT["s"], POINT["r"], gains="scheduled")
     want = _jacobian_poles(pendulum, jnp.asarray(pendulum_p), POINT["s"], POINT["r"])
     np.testing.assert_allclose(np.sort_complex(lin.closed_loop.poles()), want, rtol=1e-9, atol=1e-10)
 
 
 def test_frozen_gains_equal_the_jacobian_for_a_constant_policy_and_differ_for_a_network(pendulum, pendulum_p):
     const = pendulum.with_(policy=Constant([2.0, 0.5, 1.0]))
-    lin = analysis.linearise(const, const.p0, 0.0, POINT["s"], POINT["r"])
+    lin = linearise(const, const.p0, 0.0, POINT["s"], POINT["r"])
     np.testing.assert_allclose(np.sort_complex(lin.closed_loop.poles()), _jacobian_poles(const, const.p0, POINT["s"], POINT["r"]),
                                rtol=1e-9, atol=1e-10)
     np.testing.assert_allclose(lin.K, [2.0, 0.5, 1.0], rtol=0, atol=0)
-    frozen = analysis.linearise(pendulum, pendulum_p, 0.0, POINT["s"], POINT["r"]).closed_loop.poles()
+    frozen = linearise(pendulum, pendulum_p, 0.0, POINT["s"], POINT["r"]).closed_loop.poles()
     sched = _jacobian_poles(pendulum, jnp.asarray(pendulum_p), POINT["s"], POINT["r"])
     assert np.max(np.abs(np.sort_complex(frozen) - sched)) > 1e-3  # the schedule's own slope is left out
 
@@ -76,7 +82,7 @@ def test_loop_sign_and_frequency_response_of_state_feedback():
     """u = W x on x' = A x + B u: L(s) = -W (sI - A)^-1 B (closed loop 1/(1+L)), closed-loop poles eig(A + B W)."""
     A, B, W = np.array([[0.0, 1.0], [-1.0, -0.5]]), np.array([[0.0], [1.0]]), np.array([[-0.5, -0.3]])
     prob = lqr_problem(A, B, np.eye(2), np.eye(1), np.eye(2), W, np.array([[1.0, 0.0]]))
-    lin = analysis.linearise(prob, prob.p0, 0.0, [0.3, -0.2], [0.0], gains="scheduled")
+    lin = linearise(prob, prob.p0, 0.0, [0.3, -0.2], [0.0], gains="scheduled")
     np.testing.assert_allclose(np.sort_complex(lin.closed_loop.poles()), np.sort_complex(np.linalg.eigvals(A + B @ W)), atol=1e-12)
     L = lin.loop_at_input(0)
     for w in (0.1, 1.0, 7.0):
@@ -91,7 +97,7 @@ def test_multi_input_loop_closes_the_other_channels():
     """Two inputs, u = W x: the loop at input i with the other closed is -[W (sI - A - B S_i W)^-1 B]_ii, S_i = I - e_i e_i^T."""
     A, B, W = np.array([[0.0, 1.0], [-2.0, -0.3]]), np.eye(2), np.array([[-1.0, -0.4], [0.3, -0.8]])
     prob = lqr_problem(A, B, np.eye(2), np.eye(2), np.eye(2), W, np.array([[1.0, 0.0]]))
-    lin = analysis.linearise(prob, prob.p0, 0.0, [0.1, 0.2], [0.0], gains="scheduled")
+    lin = linearise(prob, prob.p0, 0.0, [0.1, 0.2], [0.0], gains="scheduled")
     for ch in (0, 1):
         S = np.eye(2)
         S[ch, ch] = 0.0
@@ -101,7 +107,7 @@ def test_multi_input_loop_closes_the_other_channels():
 
 
 def test_hold_removes_states_and_output_loop(pendulum, pendulum_p):
-    lin = analysis.linearise(pendulum, pendulum_p, 0.0, POINT["s"], POINT["r"], hold=("int_e",))
+    lin = linearise(pendulum, pendulum_p, 0.0, POINT["s"], POINT["r"], hold=("int_e",))
     assert lin.xc_names == () and lin.x_names == ("theta", "omega") and lin.closed_loop.nstates == 2
     Lo = lin.loop_at_output(1)  # the rate loop, broken at omega
     assert Lo.ninputs == Lo.noutputs == 1
@@ -109,8 +115,8 @@ def test_hold_removes_states_and_output_loop(pendulum, pendulum_p):
 
 
 def test_to_control_kinds(pendulum, pendulum_p):
-    P = analysis.to_control(pendulum, pendulum_p, 0.0, POINT["s"], POINT["r"], what="plant")
-    T = analysis.to_control(pendulum, pendulum_p, 0.0, POINT["s"], POINT["r"], what="closed_loop")
+    P = to_control(pendulum, pendulum_p, 0.0, POINT["s"], POINT["r"], what="plant")
+    T = to_control(pendulum, pendulum_p, 0.0, POINT["s"], POINT["r"], what="closed_loop")
     assert (P.ninputs, P.noutputs, P.nstates) == (1, 2, 2) and T.nstates == 3
     resp = control.step_response(T[0, 0], T=np.linspace(0, 1, 11))
     assert np.all(np.isfinite(resp.outputs))
@@ -127,56 +133,48 @@ def test_bad_linearise_inputs_are_named(pendulum, kwargs, needle):
     args = dict(s=POINT["s"], r=POINT["r"], theta=None) | kwargs
     opts = {k: args.pop(k) for k in ("gains", "hold") if k in args}
     with pytest.raises(AnalysisError, match=needle):
-        analysis.linearise(pendulum, pendulum.p0, 0.0, args["s"], args["r"], args["theta"], **opts)
+        linearise(pendulum, pendulum.p0, 0.0, args["s"], args["r"], args["theta"], **opts)
 
 
 def test_bad_loop_and_margin_inputs(pendulum):
-    lin = analysis.linearise(pendulum, pendulum.p0, 0.0, POINT["s"], POINT["r"])
+    lin = linearise(pendulum, pendulum.p0, 0.0, POINT["s"], POINT["r"])
     with pytest.raises(AnalysisError, match="loop_at_input: channel must be an integer in \\[0, 1\\)"):
         lin.loop_at_input(1)
     with pytest.raises(AnalysisError, match="margins.L: must be SISO"):
-        analysis.margins(lin.plant)
+        margins(lin.plant)
     with pytest.raises(AnalysisError, match="provides no operating points.*operating_points\\(problem, p, grid=None\\)"):
-        analysis.operating_points(pendulum, pendulum.p0)
+        operating_points(pendulum_system.SYSTEM, pendulum, pendulum.p0)
 
 
 # ------------------------------------------------------------ a plant with its own operating points
-class TrimmedPendulum:
-    """The pendulum with a hook: equilibria theta_e with the PID integrator holding the torque (u = m g l sin theta_e)."""
-
-    def __init__(self, plant):
-        self._plant = plant
-        self.n_x, self.n_u, self.parameters = plant.n_x, plant.n_u, plant.parameters
-
-    def dynamics(self, t, x, u, params):
-        return self._plant.dynamics(t, x, u, params)
-
-    def output(self, t, x, params):
-        return self._plant.output(t, x, params)
-
-    def operating_points(self, problem, p, grid=None):
-        th = np.asarray((grid or {}).get("theta", [0.0, 0.3, 0.6, 0.9]), float)
-        pol = problem.policy_at(jnp.asarray(p))
-        # at e = 0: u = K_I x_c = m g l sin(theta_e)
-        K = np.array([np.asarray(pol(jnp.array([0.0, t, 0.0]))) for t in th])
-        torque = self._plant.mass * self._plant.g * self._plant.length * np.sin(th)
-        s = np.stack([th, 0 * th, torque / K[:, 1]], 1)
-        n = len(th)
-        return analysis.OperatingPoints(
-            t=np.zeros(n), s=s, r=th[:, None], theta=np.ones((n, 2)), coords={"theta": th, "omega": 0 * th, "e": 0 * th},
-            axes={"theta": th, "omega": np.array([0.0]), "e": np.array([0.0])}, residual=np.zeros(n), converged=np.ones(n, bool),
-            units={"theta": "rad"}, note="Pendulum equilibria.")  # no maps, so no training simulation
+def pendulum_equilibria(problem, p, grid=None):
+    """Operating points of the pendulum: equilibria theta_e with the PID integrator holding the torque (u = m g l sin theta_e)."""
+    plant = problem.plant
+    th = np.asarray((grid or {}).get("theta", [0.0, 0.3, 0.6, 0.9]), float)
+    pol = problem.policy_at(jnp.asarray(p))
+    # at e = 0: u = K_I x_c = m g l sin(theta_e)
+    K = np.array([np.asarray(pol(jnp.array([0.0, t, 0.0]))) for t in th])
+    torque = plant.mass * plant.g * plant.length * np.sin(th)
+    s = np.stack([th, 0 * th, torque / K[:, 1]], 1)
+    n = len(th)
+    return OperatingPoints(
+        t=np.zeros(n), s=s, r=th[:, None], theta=np.ones((n, 2)), coords={"theta": th, "omega": 0 * th, "e": 0 * th},
+        axes={"theta": th, "omega": np.array([0.0]), "e": np.array([0.0])}, residual=np.zeros(n), converged=np.ones(n, bool),
+        units={"theta": "rad"}, note="Pendulum equilibria.")  # no maps, so no training simulation
 
 
-def test_analyse_cases_with_a_hook_writes_report_csv_json(pendulum, pendulum_p, tmp_path):
-    prob = pendulum.with_(plant=TrimmedPendulum(pendulum.plant))
-    cases = [analysis.Case("learned", prob, np.asarray(pendulum_p), "test"), analysis.Case("untrained", prob, np.asarray(prob.p0), "p0")]
-    res = analysis.analyse_cases(cases, tmp_path, figures=False, progress=False, title="pendulum")
+def test_analyse_cases_of_a_system_writes_report_csv_json(pendulum, pendulum_p, tmp_path):
+    prob = pendulum
+    system = System(factory=pendulum_system.pendulum_problem, name="trimmed pendulum", operating_points=pendulum_equilibria)
+    cases = [Case("learned", prob, np.asarray(pendulum_p), "test"), Case("untrained", prob, np.asarray(prob.p0), "p0")]
+    result = analyse_cases(cases, lambda c: operating_points(system, c.problem, c.p))
+    write_analysis(result, tmp_path, figures=False, title="pendulum")
+    res = result.to_json()
     rows = res["cases"]["learned"]["points"]
     assert len(rows) == 4 and res["points"] is rows
     # each row's poles are those of linearise at the same point
-    pts = prob.plant.operating_points(prob, pendulum_p)
-    lin = analysis.linearise(prob, pendulum_p, 0.0, pts.s[2], pts.r[2], pts.theta[2])
+    pts = pendulum_equilibria(prob, pendulum_p)
+    lin = linearise(prob, pendulum_p, 0.0, pts.s[2], pts.r[2], pts.theta[2])
     np.testing.assert_allclose(sorted(z[0] for z in rows[2]["poles"]), sorted(lin.closed_loop.poles().real), atol=1e-9)
     # the integrator really holds the equilibrium: F(s) = 0 there
     ds, _ = prob.closed_loop(0.0, jnp.asarray(pts.s[2]), jnp.asarray(pendulum_p), jnp.asarray(pts.r[2]), jnp.ones(2))
@@ -196,7 +194,7 @@ def test_analyse_cases_with_a_hook_writes_report_csv_json(pendulum, pendulum_p, 
 def missile_base():
     from pathlib import Path
 
-    from ctpg import config as cfgmod
+    from ctpg.runs import config as cfgmod
 
     root = Path(__file__).resolve().parents[1] / "docs" / "results"
     cfg = cfgmod.from_dict(cfgmod.read_toml(root / "config_base.toml"))
@@ -210,7 +208,7 @@ def test_missile_trim_points_are_equilibria_and_margins(missile_base):
     from ctpg.systems import missile as m
 
     prob, p = missile_base
-    pts = analysis.operating_points(prob, p, GRID)
+    pts = operating_points(missile_system.SYSTEM, prob, p, GRID)
     assert len(pts) == 2 and pts.converged.all() and np.all(pts.residual < 1e-9)
     for i in range(2):
         ds, _ = prob.closed_loop(0.0, jnp.asarray(pts.s[i]), jnp.asarray(p), jnp.asarray(pts.r[i]), jnp.ones(5))
@@ -219,10 +217,10 @@ def test_missile_trim_points_are_equilibria_and_margins(missile_base):
             assert abs(ds[k]) < 1e-8, (i, k, ds[k])
     V_s = np.sqrt(1.4 * 286.0 * (288.15 - 0.0065 * 6000.0))
     np.testing.assert_allclose(pts.s[:, m.X_V], 2.5 * V_s, rtol=1e-12)
-    rows = analysis.analyse(prob, p, pts)
-    lin = analysis.linearise(prob, p, 0.0, pts.s[1], pts.r[1], hold=pts.hold)
+    rows = analyse(prob, p, pts)
+    lin = linearise(prob, p, 0.0, pts.s[1], pts.r[1], hold=pts.hold)
     assert lin.x_names == ("alpha", "q", "delta", "delta_dot") and lin.xc_names == ("x_int",)
-    assert rows[1]["gm_db"] == pytest.approx(analysis.margins(lin.loop_at_input(0))["gm_db"], rel=1e-9)
+    assert rows[1]["gm_db"] == pytest.approx(margins(lin.loop_at_input(0))["gm_db"], rel=1e-9)
     np.testing.assert_allclose(rows[1]["K"], np.asarray(prob.policy_at(jnp.asarray(p))(jnp.array([math.radians(10.0), 2.5, 6000.0]))),
                                rtol=1e-12)
     assert rows[1]["cl_max_real"] < 0 and rows[1]["gm_db"] > 6.0  # the learned schedule at 10 deg: stable, healthy
@@ -231,13 +229,13 @@ def test_missile_trim_points_are_equilibria_and_margins(missile_base):
 def test_missile_trim_failure_is_reported_not_raised(missile_base):
     """Above 44 km the atmosphere model has no speed of sound: that point's trim fails, the other is analysed."""
     prob, p = missile_base
-    pts = analysis.operating_points(prob, p, {"h": [6000.0, 50000.0], "mach": [2.5], "alpha_deg": [10.0]})
+    pts = operating_points(missile_system.SYSTEM, prob, p, {"h": [6000.0, 50000.0], "mach": [2.5], "alpha_deg": [10.0]})
     assert pts.converged.tolist() == [True, False]
-    rows = analysis.analyse(prob, p, pts)
+    rows = analyse(prob, p, pts)
     assert [r["trim_converged"] for r in rows] == [True, False]
     assert rows[0]["trim_residual"] < 1e-9 and rows[0]["gm_db"] is not None
     assert rows[1]["trim_residual"] is None and rows[1]["K"] is None and rows[1]["gm_db"] is None and rows[1]["poles"] == []
-    assert analysis.worst(rows, ("h",))["n_trim_failed"] == 1
+    assert worst(rows, ("h",))["n_trim_failed"] == 1
 
 
 @pytest.mark.parametrize("grid, needle", [
@@ -249,13 +247,13 @@ def test_missile_trim_failure_is_reported_not_raised(missile_base):
 def test_missile_bad_grid_is_named(missile_base, grid, needle):
     prob, p = missile_base
     with pytest.raises(AnalysisError, match=needle):
-        analysis.operating_points(prob, p, grid)
+        operating_points(missile_system.SYSTEM, prob, p, grid)
 
 
 def test_cli_analyse_refuses_a_problem_without_operating_points(tmp_path, capsys, pendulum):
-    from ctpg import cli
-    from ctpg import config as cfgmod
-    from ctpg.rundir import save_params
+    from ctpg.cli import main as cli
+    from ctpg.runs import config as cfgmod
+    from ctpg.runs.rundir import save_params
 
     run = tmp_path / "run"
     run.mkdir()
@@ -274,12 +272,12 @@ def test_lpv_missile_trim_makes_the_controller_stationary_at_the_trim_fin():
     the airframe at rest (1e-8), h, V, theta held, and the fin loop has margins."""
     from pathlib import Path
 
-    from ctpg import config as cfgmod
+    from ctpg.runs import config as cfgmod
     from ctpg.systems import missile as m
 
     prob = cfgmod.build_problem(cfgmod.load("missile", "lpv"))
     p = np.load(Path(__file__).resolve().parents[1] / "docs" / "examples" / "lpv_missile" / "params_lpv.npy")
-    pts = analysis.operating_points(prob, p, {"h": [6000.0], "mach": [2.5], "alpha_deg": [10.0]})
+    pts = operating_points(missile_system.SYSTEM, prob, p, {"h": [6000.0], "mach": [2.5], "alpha_deg": [10.0]})
     assert pts.converged.all() and pts.residual[0] < 1e-9 and pts.hold == ("h", "V", "theta")
     s, r = pts.s[0], pts.r[0]
     sig = prob.signals(0.0, jnp.asarray(s), jnp.asarray(p), jnp.asarray(r), jnp.ones(prob.n_theta))
@@ -290,7 +288,34 @@ def test_lpv_missile_trim_makes_the_controller_stationary_at_the_trim_fin():
     xc = s[prob.n_x :]
     np.testing.assert_allclose(A @ xc + B @ w, 0.0, atol=1e-9)
     assert float((C @ xc + D @ w)[0]) == pytest.approx(s[m.X_DELTA], abs=1e-9)
-    lin = analysis.linearise(prob, p, 0.0, s, r, hold=pts.hold)
+    lin = linearise(prob, p, 0.0, s, r, hold=pts.hold)
     assert lin.x_names == ("alpha", "q", "delta", "delta_dot") and lin.xc_names == ("x_c0", "x_c1")
-    mg = analysis.margins(lin.loop_at_input(0))
+    mg = margins(lin.loop_at_input(0))
     assert np.max(np.real(lin.closed_loop.poles())) < 0 and mg["gm_db"] > 0 and mg["pm_deg"] > 10.0
+
+
+def test_each_case_is_written_with_its_own_operating_points(missile_base, tmp_path):
+    """An LPV run beside a three-loop run: each case keeps its own trim (held states, note, residuals), in the result,
+    the CSV and the report (the report once took the last case's points for every case)."""
+    from pathlib import Path
+
+    from ctpg.runs import config as cfgmod
+
+    prob, p = missile_base
+    lpv = cfgmod.build_problem(cfgmod.load("missile", "lpv"))
+    p_lpv = np.load(Path(__file__).resolve().parents[1] / "docs" / "examples" / "lpv_missile" / "params_lpv.npy")
+    grid = {"h": [6000.0], "mach": [2.5], "alpha_deg": [10.0]}
+    cases = [Case("learned", prob, p, "three-loop"), Case("lpv", lpv, p_lpv, "lpv")]
+    result = analyse_cases(cases, lambda c: operating_points(missile_system.SYSTEM, c.problem, c.p, grid))
+    three, other = result.cases
+    assert three.points.hold == ("h", "V", "theta", "a_z_ref") and other.points.hold == ("h", "V", "theta")
+    assert three.points.s.shape[1] == 9 and other.points.s.shape[1] == 7 + lpv.n_xc
+    write_analysis(result, tmp_path, figures=False, title="two structures")
+    text = (tmp_path / "report.md").read_text()
+    assert f"learned: {three.points.note}" in text and f"lpv: {other.points.note}" in text and three.points.note != other.points.note
+    head, *rows = (r.split(",") for r in (tmp_path / "margins.csv").read_text().splitlines())
+    assert [r[0] for r in rows] == ["learned", "lpv"] and all(len(r) == len(head) for r in rows)
+    n_k = len(other.rows[0]["K"])  # the LPV has more gains than the three-loop autopilot: its K columns set the width
+    assert n_k > 3 and head[4 + n_k - 1] == f"K{n_k - 1}" and rows[0][4 + 3] == ""
+    for row, case in zip(rows, result.cases):
+        assert float(row[head.index("gm_db")]) == pytest.approx(case.rows[0]["gm_db"], rel=1e-12)

@@ -6,9 +6,10 @@ import math
 import numpy as np
 
 from conftest import LQR
-from ctpg import bench, cli
-from ctpg.config import METHOD_NAMES
-from ctpg.gradients import Interpolating
+from ctpg.cli import bench
+from ctpg.cli import main as cli
+from ctpg.runs.config import METHOD_NAMES
+from ctpg.solve.gradients import Interpolating
 from ctpg.systems.linear import lqr_problem
 
 TIMES = ("median_s", "min_s", "compile_s")

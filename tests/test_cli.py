@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from conftest import trained_run
-from ctpg import cli, rundir
+from ctpg.cli import main as cli
+from ctpg.runs import rundir
 
 SMALL = """
 [problem.scenarios]
@@ -173,13 +174,13 @@ def test_simulate_with_plant_parameters_and_negative_gains(capsys, small_config)
 
 
 def test_console_script_is_installed():
-    res = subprocess.run([sys.executable, "-m", "ctpg.cli", "--help"], capture_output=True, text=True)
+    res = subprocess.run([sys.executable, "-m", "ctpg.cli.main", "--help"], capture_output=True, text=True)
     assert res.returncode == 0 and "train" in res.stdout and "reproduce" in res.stdout
 
 
 def test_help_lists_every_built_in_problem_case_and_schedule(capsys):
     """The --case/--schedule help comes from config.BUILTIN, so a new case cannot be left out."""
-    from ctpg.config import BUILTIN
+    from ctpg.runs.config import BUILTIN
 
     with pytest.raises(SystemExit):
         cli.main(["train", "--help"])

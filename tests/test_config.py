@@ -2,8 +2,8 @@
 
 import pytest
 
-from ctpg import config as cfgmod
-from ctpg.config import ConfigError
+from ctpg.runs import config as cfgmod
+from ctpg.runs.config import ConfigError
 
 
 def test_shipped_cases_match_the_paper():

@@ -1,4 +1,4 @@
-"""ctpg.costate: the adjoint products, the terminal costate and every backward pass against
+"""ctpg.solve.costate: the adjoint products, the terminal costate and every backward pass against
 closed-form LQR gradients and each other."""
 
 import jax
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import LQR
-from ctpg.costate import (
+from ctpg.solve.costate import (
     adjoint_products,
     backsolve_backward,
     costate_backward,
@@ -17,7 +17,7 @@ from ctpg.costate import (
     interpolating_backward,
     terminal_costate,
 )
-from ctpg.forward import OK, solve_forward, status_of
+from ctpg.solve.forward import OK, solve_forward, status_of
 from ctpg.systems.linear import closed_form_cost
 
 

@@ -1,4 +1,4 @@
-"""Multi-process runs (ctpg.distributed): two local processes train as one does; bad launches are named errors."""
+"""Multi-process runs (ctpg.solve.distributed): two local processes train as one does; bad launches are named errors."""
 
 import csv
 import json
@@ -11,9 +11,10 @@ from pathlib import Path
 import jax
 import pytest
 
-from ctpg import cli, experiment
-from ctpg import config as cfgmod
-from ctpg.distributed import DistributedError, Launch, detected, from_args, initialize, parse_address
+from ctpg.cli import jobs as experiment
+from ctpg.cli import main as cli
+from ctpg.runs import config as cfgmod
+from ctpg.solve.distributed import DistributedError, Launch, detected, from_args, initialize, parse_address
 
 # 3 scenarios (padded to 4 over two processes), a short horizon and a few iterations of each phase.
 SMALL = """
@@ -49,7 +50,7 @@ def launch_two(args, cwd):
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=1",
            "PYTHONPATH": os.pathsep.join(filter(None, [SRC, os.environ.get("PYTHONPATH")]))}
     flags = ["--coordinator", f"127.0.0.1:{free_port()}", "--num-processes", "2", "--process-id"]
-    procs = [subprocess.Popen([sys.executable, "-m", "ctpg.cli", *args, *flags, str(i)], cwd=cwd, env=env, text=True,
+    procs = [subprocess.Popen([sys.executable, "-m", "ctpg.cli.main", *args, *flags, str(i)], cwd=cwd, env=env, text=True,
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE) for i in (0, 1)]
     try:
         outs = [p.communicate(timeout=300) for p in procs]

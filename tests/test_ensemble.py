@@ -4,13 +4,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ctpg.config import method_class
-from ctpg.ensemble import Ensemble, ParameterError
-from ctpg.forward import LEFT_VALID_REGION, OK
-from ctpg.policies import Linear
-from ctpg.problem import Cost, FunctionPlant, L2Regulariser, Problem, SolverSettings, StateBounds
-from ctpg.scenarios import Scenarios
-from ctpg.structures import StaticFeedback
+from ctpg.model.policies import Linear
+from ctpg.model.problem import Cost, FunctionPlant, L2Regulariser, Problem, SolverSettings, StateBounds
+from ctpg.model.scenarios import Scenarios
+from ctpg.model.structures import StaticFeedback
+from ctpg.runs.config import method_class
+from ctpg.solve.ensemble import Ensemble, ParameterError
+from ctpg.solve.forward import LEFT_VALID_REGION, OK
 
 PENALTY = 50.0
 REG = 0.1
@@ -131,8 +131,8 @@ def test_scenarios_split_over_two_host_devices_give_the_same_result():
         import jax, numpy as np
         jax.config.update("jax_enable_x64", True)
         assert jax.device_count() == 2
-        from ctpg.ensemble import Ensemble
-        from ctpg.config import method_class
+        from ctpg.solve.ensemble import Ensemble
+        from ctpg.runs.config import method_class
         from ctpg.systems.pendulum import pendulum_problem
         prob = pendulum_problem(rtol=1e-8, atol=1e-10)
         for sub in (prob, prob.with_(scenarios=prob.scenarios.subset([0, 1, 2, 3, 4]))):  # 6, then 5 (padded)

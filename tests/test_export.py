@@ -1,4 +1,4 @@
-"""ctpg.export: the policy as data, the NumPy schedule against the network, gain tables and their interpolation error."""
+"""ctpg.signoff.export: the policy as data, the NumPy schedule against the network, gain tables and their interpolation error."""
 
 import ast
 import importlib.util
@@ -10,9 +10,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ctpg import export
-from ctpg.export import ExportError
-from ctpg.policies import MLP, Bounded, Constant, Linear, Normalised
+from ctpg.model.policies import MLP, Bounded, Constant, Linear, Normalised
+from ctpg.reporting.export import write_export
+from ctpg.runs.config import read_grid
+from ctpg.signoff import export
+from ctpg.signoff.export import ExportError
 from ctpg.systems.pendulum import pendulum_problem
 
 
@@ -71,7 +73,7 @@ def exported(tmp_path_factory):
     prob = pendulum_problem(theta0=(-0.5, 0.5), theta_ref=(0.3,), T=1.0, rtol=1e-5, atol=1e-7)
     p = np.asarray(prob.p0) + 0.3 * np.random.default_rng(2).standard_normal(prob.n_params)
     out = tmp_path_factory.mktemp("export")
-    files = export.export(prob, p, out, points=4, source="test", command="ctpg export RUN", onnx=False)
+    files = write_export(export.schedule_export(prob, p, points=4), out, source="test", command="ctpg export RUN", onnx=False)
     return prob, p, out, files
 
 
@@ -122,26 +124,26 @@ def test_bad_grid_is_named(grid, needle):
 
 
 def test_grid_file_and_cli_errors(tmp_path, capsys):
-    from ctpg import cli
+    from ctpg.cli import main as cli
 
     f = tmp_path / "grid.toml"
     f.write_text("theta = [0.0, 0.5, 1.0]\n")
-    assert export.read_grid(f) == {"theta": [0.0, 0.5, 1.0]}
+    assert read_grid(f, ExportError) == {"theta": [0.0, 0.5, 1.0]}
     bad = tmp_path / "grid.json"
     bad.write_text("[1, 2]")
     with pytest.raises(ExportError, match="expected a mapping"):
-        export.read_grid(bad)
+        read_grid(bad, ExportError)
     assert cli.main(["export", str(tmp_path / "norun")]) == 2
     assert "params_best.npy is missing" in capsys.readouterr().err
 
 
 def test_no_scheduling_variables_is_a_clear_error(tmp_path):
-    from ctpg.structures import FunctionStructure
+    from ctpg.model.structures import FunctionStructure
 
     prob = pendulum_problem(theta0=(0.0,), theta_ref=(0.3,))
     st = FunctionStructure(n_xc=0, n_gains=1, policy_inputs_fn=lambda t, xc, y, r: jnp.zeros((0,), y.dtype),
                            dynamics_fn=lambda t, xc, y, r, K: jnp.zeros((0,), y.dtype), control_fn=lambda t, xc, y, r, K: K)
     prob = prob.with_(structure=st, policy=Constant([0.1]), names=None)
     with pytest.raises(ExportError, match="has no scheduling variables"):
-        export.export(prob, prob.p0, tmp_path)
+        export.schedule_export(prob, prob.p0)
 

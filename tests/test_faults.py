@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from conftest import trained_run
-from ctpg import cli, rundir
+from ctpg.cli import main as cli
+from ctpg.runs import rundir
 
 SMALL = """
 [problem]
@@ -47,7 +48,7 @@ def reference(tmp_path_factory, small_config):
 
 
 def start(out, small_config):
-    cmd = [sys.executable, "-m", "ctpg.cli", "train", "pendulum", "--config", small_config, "--out", str(out), "--no-progress"]
+    cmd = [sys.executable, "-m", "ctpg.cli.main", "train", "pendulum", "--config", small_config, "--out", str(out), "--no-progress"]
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env={**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=1"})
 

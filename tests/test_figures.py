@@ -18,12 +18,12 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pytest
 
-from ctpg import figures
-from ctpg.policies import MLP, Bounded
-from ctpg.signals import SignalNames, Surface
-from ctpg.simulation import Trajectories
+from ctpg.model.policies import MLP, Bounded
+from ctpg.model.signals import SignalNames, Surface
+from ctpg.optimise.records import Record
+from ctpg.reporting import figures
+from ctpg.signoff.simulation import Trajectories
 from ctpg.systems.missile import NAMES as MISSILE
-from ctpg.training import Record
 
 LB, UB = (0.001, 0.001, 0.001), (4.0, 0.2, 2.0)
 CMDS = (-100.0, -25.0, 50.0, 100.0)
@@ -350,9 +350,9 @@ def test_run_figures_pendulum(tmp_path):
 
 
 def test_run_figures_skips_surfaces_for_one_input(traj, tmp_path, monkeypatch):
-    import ctpg.simulation
+    import ctpg.signoff.simulation
 
-    monkeypatch.setattr(ctpg.simulation, "simulate", lambda problem, p: traj)
+    monkeypatch.setattr(ctpg.signoff.simulation, "simulate", lambda problem, p: traj)
     names = dataclasses.replace(MISSILE, inputs=("abs_alpha",), surface=None)
     problem = types.SimpleNamespace(names=names, scenarios=types.SimpleNamespace(labels=labels_of()))
     paths = figures.run_figures(problem, np.zeros(3), records(2, 1), tmp_path)
@@ -367,7 +367,7 @@ def test_learning_curves_against_evaluations(tmp_path, monkeypatch):
     recs = [dataclasses.replace(r, evaluations=int(n)) for r, n in zip(recs, np.cumsum([r.evals for r in recs]))]
     old = [{"iteration": r.iteration, "phase": r.phase, "J": r.J, "n_failed": r.n_failed, "evals": r.evals} for r in recs]
     seen = []
-    monkeypatch.setattr(figures, "_save", lambda fig, path, dpi: seen.append(fig) or path)
+    monkeypatch.setattr(figures, "save", lambda fig, path, dpi: seen.append(fig) or path)
     figures.learning_curves({"new": recs, "old": old}, tmp_path / "e.png", x="evaluations", target=5.0)
     ax = seen[0].axes[0]
     new_line, old_line = ax.lines[0], next(ln for ln in ax.lines[1:] if ln.get_color() == "C1")

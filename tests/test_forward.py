@@ -1,4 +1,4 @@
-"""ctpg.forward: the augmented forward solve, its stopping rules and the failure policy."""
+"""ctpg.solve.forward: the augmented forward solve, its stopping rules and the failure policy."""
 
 import diffrax as dfx
 import jax
@@ -8,7 +8,11 @@ import pytest
 import scipy.linalg as sla
 
 from conftest import LQR
-from ctpg.forward import (
+from ctpg.model.policies import Linear
+from ctpg.model.problem import Cost, FunctionPlant, Problem, SolverSettings, StateBounds
+from ctpg.model.scenarios import Scenarios
+from ctpg.model.structures import StaticFeedback
+from ctpg.solve.forward import (
     BACKWARD_FAILED,
     LEFT_VALID_REGION,
     NONFINITE_COST,
@@ -20,10 +24,6 @@ from ctpg.forward import (
     status_of,
     succeeded,
 )
-from ctpg.policies import Linear
-from ctpg.problem import Cost, FunctionPlant, Problem, SolverSettings, StateBounds
-from ctpg.scenarios import Scenarios
-from ctpg.structures import StaticFeedback
 from ctpg.systems.linear import closed_form_cost
 
 BOUND = 5.0

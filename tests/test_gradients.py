@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from conftest import ADAPTIVE_INTERPOLATING, LQR, directional_fd
-from ctpg.config import method_class
-from ctpg.ensemble import Ensemble
-from ctpg.gradients import Backsolve, Interpolating, scenario_cost
+from ctpg.runs.config import method_class
+from ctpg.solve.ensemble import Ensemble
+from ctpg.solve.gradients import Backsolve, Interpolating, scenario_cost
 from ctpg.systems.linear import closed_form_cost, lqr_problem
 
 ADAPTIVE = ["interpolating", ADAPTIVE_INTERPOLATING, "quadrature", "backsolve", "direct"]
@@ -180,7 +180,7 @@ def test_interpolating_options_are_checked():
         Interpolating(grid="fixed")
     with pytest.raises(ValueError, match="Interpolating.mu: 'ode' applies to grid='adaptive' only"):
         Interpolating(mu="ode")
-    from ctpg.gradients import Quadrature
+    from ctpg.solve.gradients import Quadrature
 
     for cls in (Interpolating, Quadrature, Backsolve):
         with pytest.raises(ValueError, match=f"{cls.__name__}.rtol: must be > 0"):

@@ -16,12 +16,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ctpg.ensemble import Ensemble
-from ctpg.forward import LEFT_VALID_REGION, OK, solve_forward
-from ctpg.gradients import Direct, Interpolating
-from ctpg.policies import flat_layout, from_flat, to_flat
-from ctpg.problem import Cost, Plant, SolverSettings, Structure
-from ctpg.simulation import save_times
+from ctpg.model.policies import flat_layout, from_flat, to_flat
+from ctpg.model.problem import Cost, Plant, SolverSettings, Structure
+from ctpg.signoff.simulation import save_times
+from ctpg.solve.ensemble import Ensemble
+from ctpg.solve.forward import LEFT_VALID_REGION, OK, solve_forward
+from ctpg.solve.gradients import Direct, Interpolating
 from ctpg.systems import missile as ms
 
 C = ms.MissileConstants()
@@ -363,8 +363,8 @@ def test_float32_ensemble_in_a_float32_process():
     code = textwrap.dedent(
         """
         import jax, jax.numpy as jnp, numpy as np
-        from ctpg.ensemble import Ensemble
-        from ctpg.gradients import Interpolating
+        from ctpg.solve.ensemble import Ensemble
+        from ctpg.solve.gradients import Interpolating
         from ctpg.systems import missile as ms
         sc = ms.scenario_grid(h0=(5000, 8000), V0=(700, 900), az_cmd=(-100, 0, 50))
         pr = ms.make_problem(dtype=jnp.float32, scenarios=sc)
@@ -436,7 +436,7 @@ def test_uncertain_ensemble_cost_matches_single_parameter_runs(problem):
 def test_constant_case_is_three_bounded_gains_everywhere():
     """``--case constant``: 3 parameters, gains at mid-bounds at the start, the same at every
     scheduling input, and the trained baseline committed in docs/results lies inside the bounds."""
-    from ctpg import config
+    from ctpg.runs import config
 
     problem = config.build_problem(config.load("missile", "constant"))
     p = to_flat(problem.policy)
@@ -450,7 +450,7 @@ def test_constant_case_is_three_bounded_gains_everywhere():
 
 
 def test_policy_kind_errors_name_the_key():
-    from ctpg import config
+    from ctpg.runs import config
 
     with pytest.raises(config.ConfigError, match=r"problem\.policy\.kind: expected one of \['network', 'constant'\], got 'table'"):
         ms.from_config(policy={"kind": "table"})
@@ -461,8 +461,9 @@ def test_policy_kind_errors_name_the_key():
 def test_robust_case_and_validation_model():
     """Case robust: 4 uncertainty draws per grid point; the validation model samples alpha0 != 0
     and the five scale factors around the training envelope."""
-    from ctpg import config as cfgmod
-    from ctpg import validation as val
+    from ctpg.cli import jobs
+    from ctpg.runs import config as cfgmod
+    from ctpg.signoff import montecarlo as val
 
     prob = cfgmod.build_problem(cfgmod.load("missile", "robust"))
     assert len(prob.scenarios) == 4 * 108 and prob.theta.shape == (432, 5)
@@ -470,7 +471,7 @@ def test_robust_case_and_validation_model():
         lo, hi = (0.9, 1.1) if name in ("wa_scale", "za_scale") else (0.8, 1.2)
         assert np.all((prob.theta[:, i] >= lo) & (prob.theta[:, i] <= hi)) and np.ptp(prob.theta[:, i]) > 0.1 * (hi - lo)
     np.testing.assert_array_equal(prob.scenarios.x0[::4], ms.scenario_grid().x0)
-    settings = val.settings_for(prob, "missile")
+    settings = jobs.settings_for(prob, "missile")
     scen = val.sample(prob, settings, 50, 0)
     np.testing.assert_array_equal(scen.x0[:, 2], scen.labels["alpha"])
     np.testing.assert_array_equal(scen.x0[:, 0], scen.labels["h0"])

@@ -1,12 +1,12 @@
-"""ctpg.systems.missile_lpv: the LPV autopilot's config cases, warm start and sparsity term (no solves)."""
+"""ctpg.systems.missile.lpv: the LPV autopilot's config cases, warm start and sparsity term (no solves)."""
 
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ctpg import config
-from ctpg.systems import missile_lpv
+from ctpg.runs import config
 from ctpg.systems.missile import Y_AZ, Y_H, Y_MACH, Y_Q
+from ctpg.systems.missile import lpv as missile_lpv
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ctpg.policies import MLP, Bounded, Normalised, PolicyError, flat_layout, from_flat, to_flat
+from ctpg.model.policies import MLP, Bounded, Normalised, PolicyError, flat_layout, from_flat, to_flat
 
 
 def test_mlp_glorot_init_zero_biases_and_seeded():

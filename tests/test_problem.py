@@ -4,10 +4,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ctpg.policies import MLP, Bounded, Linear, PolicyError
-from ctpg.problem import Cost, FunctionPlant, Problem, ProblemError, SolverSettings, StateBounds
-from ctpg.scenarios import ScenarioError, Scenarios
-from ctpg.structures import PID, StaticFeedback
+from ctpg.model.policies import MLP, Bounded, Linear, PolicyError
+from ctpg.model.problem import Cost, FunctionPlant, Problem, ProblemError, SolverSettings, StateBounds
+from ctpg.model.scenarios import ScenarioError, Scenarios
+from ctpg.model.structures import PID, StaticFeedback
 from ctpg.systems.pendulum import Pendulum
 
 
@@ -113,7 +113,7 @@ def test_bad_time_span_and_tolerances():
 
 
 def test_open_loop_and_state_feedback_are_expressible():
-    from ctpg.structures import OpenLoop
+    from ctpg.model.structures import OpenLoop
 
     prob = base(structure=OpenLoop(n_gains=1), policy=MLP([1, 4, 1], ["tanh", "linear"]))
     assert prob.n_params == 4 + 4 + 4 + 1
@@ -123,10 +123,10 @@ def test_open_loop_and_state_feedback_are_expressible():
 
 def test_time_varying_reference():
     """r(t) = a sin(t) from the scenario's reference parameter a; gradients still agree."""
-    from ctpg.config import method_class
-    from ctpg.ensemble import Ensemble
-    from ctpg.simulation import simulate
-    from ctpg.structures import FunctionStructure
+    from ctpg.model.structures import FunctionStructure
+    from ctpg.runs.config import method_class
+    from ctpg.signoff.simulation import simulate
+    from ctpg.solve.ensemble import Ensemble
 
     plant = FunctionPlant(lambda t, x, u: u, lambda t, x: x, n_x=1, n_u=1)
     structure = FunctionStructure(
@@ -151,7 +151,7 @@ def test_time_varying_reference():
 
 # ------------------------------------------------------------ plant parameters
 def test_plant_parameters_are_checked_and_resolved():
-    from ctpg.problem import PlantParameters
+    from ctpg.model.problem import PlantParameters
 
     pp = PlantParameters(("m", "c"), (1.0, 2.0), lower=(0.0, None))
     np.testing.assert_array_equal(pp.resolve({"c": np.array([3.0, 4.0])}, 2), [[1.0, 3.0], [1.0, 4.0]])
@@ -184,8 +184,8 @@ def test_gradient_with_plant_parameters_away_from_nominal():
     """dJ/dp with per-scenario theta far from nominal: interpolating against direct and against
     a 4th-order central difference at rtol 1e-10 (the problem's own cost)."""
     from conftest import directional_fd
-    from ctpg.ensemble import Ensemble
-    from ctpg.gradients import Direct, Interpolating
+    from ctpg.solve.ensemble import Ensemble
+    from ctpg.solve.gradients import Direct, Interpolating
     from ctpg.systems.pendulum import pendulum_problem
 
     prob = pendulum_problem(theta0=(0.2,), theta_ref=(0.3, 1.0), rtol=1e-10, atol=1e-12,

@@ -17,11 +17,11 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from ctpg import config as cfgmod  # noqa: E402
-from ctpg import rundir  # noqa: E402
-from ctpg.config import ConfigError  # noqa: E402
-from ctpg.problem import PlantParameters, ProblemError  # noqa: E402
-from ctpg.scenarios import ScenarioError, Scenarios  # noqa: E402
+from ctpg.model.problem import PlantParameters, ProblemError  # noqa: E402
+from ctpg.model.scenarios import ScenarioError, Scenarios  # noqa: E402
+from ctpg.runs import config as cfgmod  # noqa: E402
+from ctpg.runs import rundir  # noqa: E402
+from ctpg.runs.config import ConfigError  # noqa: E402
 from ctpg.systems import missile  # noqa: E402
 
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -6,8 +6,8 @@ import sys
 import numpy as np
 import pytest
 
-from ctpg import rundir
-from ctpg.training import Record, TrainState
+from ctpg.optimise.records import Record, TrainState
+from ctpg.runs import rundir
 
 
 def test_history_csv_round_trip_keeps_full_precision(tmp_path):

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from ctpg.scenarios import ScenarioError, Scenarios
+from ctpg.model.scenarios import ScenarioError, Scenarios
 
 
 def build(pt):

@@ -2,7 +2,7 @@
 
 import pytest
 
-from ctpg.signals import SignalError, SignalNames, Surface, Tracking, column_names, describe
+from ctpg.model.signals import SignalError, SignalNames, Surface, Tracking, column_names, describe
 
 SIZES = dict(x=2, xc=1, y=2, r=1, u=1, K=3, inputs=2)
 

@@ -1,4 +1,4 @@
-"""ctpg.simulation: save grid, closed-loop histories against closed forms, early stops, plant parameters."""
+"""ctpg.signoff.simulation: save grid, closed-loop histories against closed forms, early stops, plant parameters."""
 
 import jax
 import jax.numpy as jnp
@@ -7,12 +7,12 @@ import pytest
 import scipy.linalg as sla
 
 from conftest import LQR
-from ctpg.forward import LEFT_VALID_REGION, OK, solve_forward
-from ctpg.policies import Constant, Linear
-from ctpg.problem import Cost, FunctionPlant, Problem, SolverSettings, StateBounds
-from ctpg.scenarios import Scenarios
-from ctpg.simulation import save_times, simulate
-from ctpg.structures import StaticFeedback
+from ctpg.model.policies import Constant, Linear
+from ctpg.model.problem import Cost, FunctionPlant, Problem, SolverSettings, StateBounds
+from ctpg.model.scenarios import Scenarios
+from ctpg.model.structures import StaticFeedback
+from ctpg.signoff.simulation import save_times, simulate
+from ctpg.solve.forward import LEFT_VALID_REGION, OK, solve_forward
 from ctpg.systems.linear import closed_form_cost
 from ctpg.systems.pendulum import pendulum_problem
 

@@ -1,4 +1,4 @@
-"""ctpg.structures: the controller structures' laws by hand, and the abstract/final pattern."""
+"""ctpg.model.structures: the controller structures' laws by hand, and the abstract/final pattern."""
 
 import dataclasses
 import functools
@@ -9,13 +9,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import ctpg.gradients
-import ctpg.policies
-import ctpg.structures
-import ctpg.training
-from ctpg.gradients import AbstractGradientMethod, Direct, Euler
-from ctpg.policies import AbstractPolicy
-from ctpg.structures import (
+import ctpg.model.policies
+import ctpg.model.structures
+import ctpg.optimise.phases
+import ctpg.solve.gradients
+from ctpg.model.policies import AbstractPolicy
+from ctpg.model.structures import (
     LPV,
     PID,
     AbstractObservation,
@@ -28,8 +27,9 @@ from ctpg.structures import (
     StaticFeedback,
     StructureError,
 )
+from ctpg.optimise.phases import AbstractPhase
+from ctpg.solve.gradients import AbstractGradientMethod, Direct, Euler
 from ctpg.systems.missile import ThreeLoopAutopilot
-from ctpg.training import AbstractPhase
 
 # One operating point for the hand calculations.
 T = 0.25
@@ -217,11 +217,11 @@ def _concrete_subclasses(module, base):
 
 
 FAMILIES = [
-    (ctpg.structures, AbstractStructure, {"OpenLoop", "StaticFeedback", "PID", "FunctionStructure", "LPV", "CompositeAdaptive"}),
-    (ctpg.structures, AbstractObservation, {"FilteredDerivative"}),
-    (ctpg.gradients, AbstractGradientMethod, {"Interpolating", "Quadrature", "Backsolve", "Direct", "Euler"}),
-    (ctpg.policies, AbstractPolicy, {"MLP", "Linear", "Bounded", "Normalised", "Constant"}),
-    (ctpg.training, AbstractPhase, {"Adam", "BFGS"}),
+    (ctpg.model.structures, AbstractStructure, {"OpenLoop", "StaticFeedback", "PID", "FunctionStructure", "LPV", "CompositeAdaptive"}),
+    (ctpg.model.structures, AbstractObservation, {"FilteredDerivative"}),
+    (ctpg.solve.gradients, AbstractGradientMethod, {"Interpolating", "Quadrature", "Backsolve", "Direct", "Euler"}),
+    (ctpg.model.policies, AbstractPolicy, {"MLP", "Linear", "Bounded", "Normalised", "Constant"}),
+    (ctpg.optimise.phases, AbstractPhase, {"Adam", "BFGS"}),
 ]
 
 
@@ -303,14 +303,14 @@ def test_lpv_refuses_bad_sizes_and_masks(kwargs, field):
 def test_l1_output_regulariser_value_and_gradient():
     """Constant policy K = (0.5, -2, 0): R = w (sum (sqrt(K^2+eps^2) - eps) / s), same at every point;
     dR/dK = w K / sqrt(K^2+eps^2) / s (0 at K = 0), plus the L2 term's 2 c p."""
-    pol = ctpg.policies.Constant([0.5, -2.0, 0.0])
+    pol = ctpg.model.policies.Constant([0.5, -2.0, 0.0])
     eps, w, sc = 1e-3, 0.3, np.array([1.0, 2.0, 1.0])
-    from ctpg.problem import L2Regulariser
+    from ctpg.model.problem import L2Regulariser
 
     R = L1OutputRegulariser(pol, np.zeros((4, 2)), w, scale=sc, epsilon=eps, plus=L2Regulariser(0.1))
     K = np.array([0.5, -2.0, 0.0])
     a = (np.sqrt(K**2 + eps**2) - eps) / sc
-    p = ctpg.policies.to_flat(pol)
+    p = ctpg.model.policies.to_flat(pol)
     np.testing.assert_allclose(float(R(p)), w * a.sum() + 0.1 * np.sum(K**2), rtol=1e-13)
     import jax
 
@@ -390,13 +390,13 @@ def lpv_problem():
     base = base.with_(solver=dataclasses.replace(base.solver, max_steps=300))
     lo = (-3.0,) + (-1.0,) * 5
     hi = (-0.5,) + (1.0,) * 5
-    pol = ctpg.policies.Bounded(ctpg.policies.MLP([2, 3, 6], ["tanh", "linear"], seed=3), lo, hi)
+    pol = ctpg.model.policies.Bounded(ctpg.model.policies.MLP([2, 3, 6], ["tanh", "linear"], seed=3), lo, hi)
     return base.with_(structure=LPV(1, 2, 0, 1, command=lambda t, r: r[:0]), policy=pol, names=None)
 
 
 @pytest.fixture(scope="module")
 def lpv_direct(lpv_problem):
-    from ctpg.ensemble import Ensemble
+    from ctpg.solve.ensemble import Ensemble
 
     p = np.asarray(lpv_problem.p0) + 0.2 * np.random.default_rng(0).standard_normal(lpv_problem.n_params)
     return p, Ensemble(lpv_problem, Direct(), devices=1)(p)
@@ -420,7 +420,7 @@ def test_lpv_static_gain_matches_static_feedback(lqr_tight):
     from conftest import LQR
 
     stat = lqr_tight.problem  # StaticFeedback, Linear(W0)
-    lpv = stat.with_(structure=LPV(0, 2, 1, 1, mask=[[1, 1, 0]]), policy=ctpg.policies.Constant(LQR["W0"].ravel()),
+    lpv = stat.with_(structure=LPV(0, 2, 1, 1, mask=[[1, 1, 0]]), policy=ctpg.model.policies.Constant(LQR["W0"].ravel()),
                      names=None)
     np.testing.assert_array_equal(np.asarray(lpv.p0), np.asarray(stat.p0))
     r, theta = jnp.zeros(1), jnp.zeros(0)

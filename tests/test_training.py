@@ -9,9 +9,11 @@ import equinox as eqx
 import numpy as np
 import pytest
 
-from ctpg.ensemble import Ensemble
+from ctpg.optimise.driver import ensemble_evaluator, minimise
+from ctpg.optimise.phases import BFGS, AbstractPhase, Adam, Phase
+from ctpg.optimise.records import Evaluation
+from ctpg.solve.ensemble import Ensemble
 from ctpg.systems.linear import lqr_gain, lqr_problem
-from ctpg.training import BFGS, AbstractPhase, Adam, Evaluation, Phase, ensemble_evaluator, optimise
 
 A = np.array([[0.0, 1.0], [0.0, 0.0]])  # double integrator
 B = np.array([[0.0], [1.0]])
@@ -31,7 +33,7 @@ def lqr_eval():
 def full_run(lqr_eval):
     prob, ev = lqr_eval
     seen = []
-    res = optimise(ev, np.asarray(prob.p0), PHASES, callback=lambda rec, st: seen.append(rec.iteration))
+    res = minimise(ev, np.asarray(prob.p0), PHASES, callback=lambda rec, st: seen.append(rec.iteration))
     return res, seen
 
 
@@ -64,7 +66,7 @@ def test_first_bfgs_step_has_the_initial_step_norm(lqr_eval):
         return ev(p)
 
     p0 = np.asarray(prob.p0)
-    res = optimise(logged, p0, [BFGS(iterations=1, initial_step_norm=1e-3)])
+    res = minimise(logged, p0, [BFGS(iterations=1, initial_step_norm=1e-3)])
     assert res.history[1].phase == "bfgs"
     # H0 = (1e-3 / ||g0||_inf) I: the line search's first trial point is 1e-3 away (inf-norm),
     # along -g0; the Wolfe search may then extend the step
@@ -76,19 +78,19 @@ def test_first_bfgs_step_has_the_initial_step_norm(lqr_eval):
 
 def test_either_phase_can_be_skipped(lqr_eval):
     prob, ev = lqr_eval
-    only_bfgs = optimise(ev, np.asarray(prob.p0), [BFGS(iterations=60, initial_step_norm=1e-2)])
+    only_bfgs = minimise(ev, np.asarray(prob.p0), [BFGS(iterations=60, initial_step_norm=1e-2)])
     np.testing.assert_allclose(only_bfgs.p_best, W_STAR.ravel(), atol=1e-5)
-    only_adam = optimise(ev, np.asarray(prob.p0), [Adam(iterations=5)])
+    only_adam = minimise(ev, np.asarray(prob.p0), [Adam(iterations=5)])
     assert len(only_adam.history) == 6 and only_adam.J_best < only_adam.history[0].J
 
 
 @pytest.mark.parametrize("stop_at", [25, 63])  # inside Adam, inside BFGS
 def test_interrupted_and_resumed_run_has_the_same_history(lqr_eval, full_run, stop_at):
     prob, ev = lqr_eval
-    part = optimise(ev, np.asarray(prob.p0), PHASES, callback=lambda rec, st: rec.iteration == stop_at)
+    part = minimise(ev, np.asarray(prob.p0), PHASES, callback=lambda rec, st: rec.iteration == stop_at)
     assert len(part.history) == stop_at + 1
     state = pickle.loads(pickle.dumps(part.state))  # as a checkpoint file would
-    rest = optimise(ev, None, PHASES, state=state)
+    rest = minimise(ev, None, PHASES, state=state)
     full, _ = full_run
     assert [r.J for r in rest.history] == [r.J for r in full.history]
     assert [r.phase for r in rest.history] == [r.phase for r in full.history]
@@ -102,9 +104,9 @@ def test_ctrl_c_stops_cleanly_with_a_consistent_state(lqr_eval, full_run):
         if rec.iteration == 10:
             raise KeyboardInterrupt
 
-    part = optimise(ev, np.asarray(prob.p0), PHASES, callback=cb)
+    part = minimise(ev, np.asarray(prob.p0), PHASES, callback=cb)
     assert part.interrupted and len(part.history) == 11
-    rest = optimise(ev, None, PHASES, state=part.state)
+    rest = minimise(ev, None, PHASES, state=part.state)
     assert [r.J for r in rest.history] == [r.J for r in full_run[0].history]
 
 
@@ -117,7 +119,7 @@ def fenced_quadratic(p):
 
 def test_adam_backtracks_steps_that_add_failures():
     iterates = []
-    res = optimise(fenced_quadratic, np.array([0.95, 0.5]), [Adam(learning_rate=0.1, iterations=5)],
+    res = minimise(fenced_quadratic, np.array([0.95, 0.5]), [Adam(learning_rate=0.1, iterations=5)],
                    callback=lambda rec, st: iterates.append(st.p.copy()))
     h = res.history
     first = h[1]
@@ -139,7 +141,7 @@ def test_adam_backtracks_steps_that_add_failures():
 
 
 def test_bfgs_rejects_trial_points_with_failures():
-    res = optimise(fenced_quadratic, np.array([0.0, 0.5]), [BFGS(iterations=30, initial_step_norm=0.5)])
+    res = minimise(fenced_quadratic, np.array([0.0, 0.5]), [BFGS(iterations=30, initial_step_norm=0.5)])
     assert all(r.n_failed == 0 for r in res.history)
     assert res.p_best[0] <= 1.0
     assert res.p_best[0] == pytest.approx(1.0, abs=1e-6)  # it goes right up to the fence
@@ -151,7 +153,7 @@ def test_bad_phase_settings():
     with pytest.raises(ValueError, match="initial_step_norm"):
         BFGS(initial_step_norm=-1.0)
     with pytest.raises(TypeError, match="unknown optimiser phase"):
-        optimise(fenced_quadratic, np.zeros(2), ["sgd"])
+        minimise(fenced_quadratic, np.zeros(2), ["sgd"])
 
 
 class NotAPhase:
@@ -169,8 +171,8 @@ def test_optimise_refuses_what_is_not_a_phase(phase):
     def never(p):
         raise AssertionError("refused before anything is evaluated")
 
-    with pytest.raises(TypeError, match=r"unknown optimiser phase .*: not a ctpg\.training\.AbstractPhase"):
-        optimise(never, np.zeros(2), [Adam(iterations=1), phase])
+    with pytest.raises(TypeError, match=r"unknown optimiser phase .*: not a ctpg\.optimise\.phases\.AbstractPhase"):
+        minimise(never, np.zeros(2), [Adam(iterations=1), phase])
 
 
 BAD_SETTINGS = [
@@ -230,7 +232,7 @@ def test_phases_are_frozen_picklable_modules_with_a_class_name():
 
 
 def test_slope_search_uses_the_gradient_where_the_cost_is_noisy():
-    from ctpg.training import _slope_search
+    from ctpg.optimise.phases import _slope_search
 
     phase = BFGS()
 
@@ -260,14 +262,14 @@ def test_stop_at_the_initial_point_is_not_the_end_and_phases_must_match():
         return Evaluation(J=float(p @ A @ p), grad=2 * A @ p)
 
     phases = [Adam(iterations=3), BFGS(iterations=2)]
-    first = optimise(ev, np.ones(2), phases, callback=lambda rec, st: True)
+    first = minimise(ev, np.ones(2), phases, callback=lambda rec, st: True)
     assert len(first.history) == 1 and not first.state.done
-    rest = optimise(ev, None, phases, state=first.state)
-    full = optimise(ev, np.ones(2), phases)
+    rest = minimise(ev, None, phases, state=first.state)
+    full = minimise(ev, np.ones(2), phases)
     assert [r.J for r in rest.history] == [r.J for r in full.history] and rest.state.done
     with pytest.raises(ValueError, match=r"started with the phases \['adam', 'bfgs'\], not \['bfgs'\]"):
-        optimise(ev, None, [BFGS(iterations=2)], state=first.state)
-    none = optimise(ev, np.ones(2), [Adam(iterations=0), BFGS(iterations=2)])
+        minimise(ev, None, [BFGS(iterations=2)], state=first.state)
+    none = minimise(ev, np.ones(2), [Adam(iterations=0), BFGS(iterations=2)])
     assert [r.phase for r in none.history] == ["init", "bfgs", "bfgs"]
     assert none.stop_reasons[0] == "adam: iteration cap"
 
@@ -275,8 +277,8 @@ def test_stop_at_the_initial_point_is_not_the_end_and_phases_must_match():
 def test_minibatch_adam_is_seeded_resumable_and_means_over_the_batch(lqr_eval):
     prob, ev = lqr_eval  # 2 scenarios, minibatches of 1: only the subset size compiles anew
     phases = [Adam(learning_rate=0.05, iterations=6, batch=1, batch_seed=3), BFGS(iterations=2, initial_step_norm=1e-2)]
-    a = optimise(ev, np.asarray(prob.p0), phases)
-    b = optimise(ev, np.asarray(prob.p0), phases)
+    a = minimise(ev, np.asarray(prob.p0), phases)
+    b = minimise(ev, np.asarray(prob.p0), phases)
     assert [r.J for r in a.history] == [r.J for r in b.history]
     # init, 6 minibatch steps, the last Adam iterate on every scenario, 2 BFGS steps
     assert [r.phase for r in a.history] == ["init"] + ["adam"] * 7 + ["bfgs"] * 2
@@ -289,8 +291,8 @@ def test_minibatch_adam_is_seeded_resumable_and_means_over_the_batch(lqr_eval):
     # the best iterate is chosen among whole-ensemble evaluations only
     assert a.J_best == min(r.J for i, r in enumerate(a.history) if r.phase != "adam" or i == 7)
     for stop_at in (3, 7):
-        part = optimise(ev, np.asarray(prob.p0), phases, callback=lambda rec, st, k=stop_at: st.iteration >= k)
-        rest = optimise(ev, None, phases, state=pickle.loads(pickle.dumps(part.state)))
+        part = minimise(ev, np.asarray(prob.p0), phases, callback=lambda rec, st, k=stop_at: st.iteration >= k)
+        rest = minimise(ev, None, phases, state=pickle.loads(pickle.dumps(part.state)))
         assert [r.J for r in rest.history] == [r.J for r in a.history]
         np.testing.assert_array_equal(rest.p_best, a.p_best)
     with pytest.raises(ValueError, match="adam.batch: must be >= 0"):
@@ -311,9 +313,9 @@ def test_evaluation_counter_counts_every_trial_and_survives_a_resume(lqr_eval, f
         calls.append(1)
         return ev(p)
 
-    part = optimise(counted, np.asarray(prob.p0), PHASES, callback=lambda rec, st: st.iteration >= 70)
+    part = minimise(counted, np.asarray(prob.p0), PHASES, callback=lambda rec, st: st.iteration >= 70)
     state = pickle.loads(pickle.dumps(part.state))
-    rest = optimise(counted, None, PHASES, state=state)
+    rest = minimise(counted, None, PHASES, state=state)
     assert [r.evaluations for r in rest.history] == [r.evaluations for r in h]
     assert len(calls) == rest.state.evaluations == h[-1].evaluations
 
@@ -324,17 +326,17 @@ def test_target_J_stops_at_the_first_iterate_below_it(lqr_eval, full_run):
     h = res.history
     target = h[30].J  # reached during Adam, which decreases J monotonically here
     first = next(r for r in h if r.J <= target)
-    hit = optimise(ev, np.asarray(prob.p0), PHASES, target_J=target)
+    hit = minimise(ev, np.asarray(prob.p0), PHASES, target_J=target)
     assert hit.history[-1].iteration == first.iteration and hit.history[-1].evaluations == first.evaluations
     assert hit.stop_reasons == ["adam: target J reached"] and hit.state.done
     # a target below anything reached changes nothing
-    never = optimise(ev, np.asarray(prob.p0), PHASES, target_J=0.0)
+    never = minimise(ev, np.asarray(prob.p0), PHASES, target_J=0.0)
     assert [r.J for r in never.history] == [r.J for r in h] and never.stop_reasons == res.stop_reasons
     # met at the initial point: no step is taken
-    at_init = optimise(ev, np.asarray(prob.p0), PHASES, target_J=h[0].J)
+    at_init = minimise(ev, np.asarray(prob.p0), PHASES, target_J=h[0].J)
     assert len(at_init.history) == 1 and at_init.stop_reasons == ["init: target J reached"]
     with pytest.raises(ValueError, match=r"target_J: must be a finite number or None, got nan"):
-        optimise(ev, np.asarray(prob.p0), PHASES, target_J=float("nan"))
+        minimise(ev, np.asarray(prob.p0), PHASES, target_J=float("nan"))
 
 
 def test_bfgs_rescale_sets_h0_from_the_first_step():
@@ -349,7 +351,7 @@ def test_bfgs_rescale_sets_h0_from_the_first_step():
     x0 = np.array([1.0, 1.0, 1.0])
 
     def first_step(rescale):
-        res = optimise(quad, x0, [BFGS(iterations=1, rescale=rescale)])
+        res = minimise(quad, x0, [BFGS(iterations=1, rescale=rescale)])
         s = res.p_final - x0
         y = quad(res.p_final).grad - quad(x0).grad
         return res.state, s, y
@@ -364,7 +366,7 @@ def test_bfgs_rescale_sets_h0_from_the_first_step():
         H0 = (y @ s) / (y @ y) * np.eye(3) if rescale else (1e-4 / np.max(np.abs(quad(x0).grad))) * np.eye(3)
         np.testing.assert_allclose(st.capped[2]["H"], update(H0, s, y), rtol=1e-12)
         assert st.capped[2]["rescaled"] is rescale
-    runs = {r: optimise(quad, x0, [BFGS(iterations=200, gtol=1e-10, rescale=r)]) for r in (False, True)}
+    runs = {r: minimise(quad, x0, [BFGS(iterations=200, gtol=1e-10, rescale=r)]) for r in (False, True)}
     for r in runs.values():
         np.testing.assert_allclose(r.p_final, 0.0, atol=1e-9)
     assert runs[True].state.evaluations < runs[False].state.evaluations
@@ -384,7 +386,7 @@ def test_adam_clip_norm_keeps_one_outlying_gradient_out_of_the_second_moment():
 
     def run(outlier, clip):
         calls.clear()
-        res = optimise(lambda p: quad(p, outlier), np.ones(2), [Adam(learning_rate=0.05, iterations=40, clip_norm=clip)])
+        res = minimise(lambda p: quad(p, outlier), np.ones(2), [Adam(learning_rate=0.05, iterations=40, clip_norm=clip)])
         return res.p_final, res.history
 
     clean, h_clean = run(False, 0.0)

@@ -12,7 +12,8 @@ import pytest
 
 import ctpg
 from conftest import trained_run
-from ctpg import cli, rundir
+from ctpg.cli import main as cli
+from ctpg.runs import rundir
 from ctpg.systems.pendulum import pendulum_problem
 
 TEMPLATE = Path(__file__).resolve().parent.parent / "examples" / "template_problem.py"

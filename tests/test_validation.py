@@ -1,4 +1,4 @@
-"""Monte-Carlo validation (ctpg.validation): sampling, chunked simulation, metrics, aggregates, CLI."""
+"""Monte-Carlo validation (ctpg.signoff.validation): sampling, chunked simulation, metrics, aggregates, CLI."""
 
 import json
 import math
@@ -6,8 +6,9 @@ import math
 import numpy as np
 import pytest
 
-from ctpg import validation as val
-from ctpg.forward import LEFT_VALID_REGION, OK
+from ctpg.reporting.validation import write_validation
+from ctpg.signoff import montecarlo as val
+from ctpg.solve.forward import LEFT_VALID_REGION, OK
 from ctpg.systems.linear import lqr_problem
 from ctpg.systems.pendulum import pendulum_problem
 
@@ -47,25 +48,25 @@ def test_sampling_is_determined_by_the_seed(pendulum, settings):
 def test_same_seed_same_numbers_in_chunks(pendulum, nominal_settings):
     settings = nominal_settings
     scen = val.sample(pendulum, settings, 7, 5)  # 7 = 4 + 3: the last chunk is padded
-    r1 = val.simulate(pendulum, pendulum.p0, scen, settings, progress=False)
-    r2 = val.simulate(pendulum, pendulum.p0, val.sample(pendulum, settings, 7, 5), settings, progress=False)
+    r1 = val.simulate(pendulum, pendulum.p0, scen, settings)
+    r2 = val.simulate(pendulum, pendulum.p0, val.sample(pendulum, settings, 7, 5), settings)
     np.testing.assert_array_equal(r1.cost, r2.cost)
     for m in r1.metrics:
         np.testing.assert_array_equal(r1.metrics[m], r2.metrics[m])
     assert set(r1.metrics) == {*val.STEP_METRICS, "peak_torque", "peak_omega"}
     assert np.all(r1.status == OK) and np.all(np.isfinite(r1.metrics["peak_torque"]))
-    moved = val.simulate(pendulum, pendulum.p0, scen.subset([6, 0, 1, 2]), settings, progress=False)  # other companions
+    moved = val.simulate(pendulum, pendulum.p0, scen.subset([6, 0, 1, 2]), settings)  # other companions
     assert moved.cost[0] == pytest.approx(r1.cost[6], rel=1e-10)
 
 
 def test_training_grid_at_nominal_parameters_reproduces_the_training_costs(pendulum, nominal_settings):
     settings = nominal_settings
-    from ctpg.ensemble import Ensemble
+    from ctpg.solve.ensemble import Ensemble
 
     train = Ensemble(pendulum).cost(pendulum.p0).per_scenario
     grid = val.scenarios_at(pendulum, {k: v for k, v in pendulum.scenarios.labels.items()})
     np.testing.assert_array_equal(grid.x0, pendulum.scenarios.x0)
-    res = val.simulate(pendulum, pendulum.p0, grid, settings, progress=False)
+    res = val.simulate(pendulum, pendulum.p0, grid, settings)
     np.testing.assert_allclose(res.cost, np.asarray(train.cost), rtol=1e-12, atol=0)
     np.testing.assert_array_equal(res.status, np.asarray(train.status))
 
@@ -96,8 +97,10 @@ def test_a_diverging_sample_is_counted_not_a_crash(tmp_path):
                        np.array([[1e-3]]), T=10.0, rtol=1e-5, atol=1e-8)  # x = x0 e^{2t}: leaves |x| < 1e6 for x0 > 2.1e-3
     st = val.ValidationSettings(ranges={"x[0]": [0.0, 0.01]}, chunk=8)
     ctrl = val.Controller("open loop", prob, np.zeros(1), "linear --params p.npy")
-    (s,) = val.validate([ctrl], st, 12, 0, tmp_path, progress=False, n_histories=0)  # worst histories: docs run only
-    res = val.simulate(prob, np.zeros(1), val.sample(prob, st, 12, 0), st, progress=False)  # compiled once (cached)
+    v = val.validate([ctrl], st, 12, 0)
+    write_validation(v, tmp_path, n_histories=0)  # worst histories: docs run only
+    (s,) = v.summaries
+    res = val.simulate(prob, np.zeros(1), val.sample(prob, st, 12, 0), st)  # compiled once (cached)
     x0 = val.sample(prob, st, 12, 0).labels["x[0]"]
     np.testing.assert_array_equal(res.status == LEFT_VALID_REGION, x0 * math.exp(20.0) > 1e6)
     assert np.all(np.isfinite(res.cost)) and np.all(res.cost[res.failed] == prob.failure_cost)
@@ -128,16 +131,16 @@ def test_bad_inputs_are_named(pendulum, settings):
     assert list(settings.merged({"ranges": {"theta0": [0, 1]}}).ranges) == ["theta0"]  # a ranges table replaces the model
     with pytest.raises(ValueError, match=r"mass_scale: must be > 0"):
         val.sample(pendulum, settings.merged({"ranges": {"mass_scale": [-0.5, 1.0]}}), 4, 0)
-    from ctpg.config import ConfigError
+    from ctpg.runs.config import ConfigError
 
     with pytest.raises(ConfigError, match=r"unknown config key validation.rangs"):
         settings.merged({"rangs": {}})
     with pytest.raises(val.ValidationError, match=r"validation.peaks: unknown signal 'nope'"):
-        val.simulate(pendulum, pendulum.p0, val.sample(pendulum, settings, 2, 0), settings.merged({"peaks": ["nope"]}), progress=False)
+        val.simulate(pendulum, pendulum.p0, val.sample(pendulum, settings, 2, 0), settings.merged({"peaks": ["nope"]}))
 
 
 def test_cli_validate_json_and_outputs(tmp_path, capsys):
-    from ctpg import cli
+    from ctpg.cli import main as cli
 
     cfg = tmp_path / "v.toml"
     cfg.write_text('[solver]\nt_final = 1.0\n[validation]\nchunk = 3\npeaks = ["torque"]\n'

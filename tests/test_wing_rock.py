@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from conftest import check_against_direct_and_fd
-from ctpg.config import method_class
-from ctpg.ensemble import Ensemble
-from ctpg.gradients import Direct, Interpolating
+from ctpg.runs.config import method_class
+from ctpg.solve.ensemble import Ensemble
+from ctpg.solve.gradients import Direct, Interpolating
 from ctpg.systems.linear import closed_form_cost
 from ctpg.systems.wing_rock import PARAM_NAMES, Design, regressor, true_theta, wing_rock_problem
 
@@ -76,7 +76,7 @@ def test_true_theta_is_the_matched_parameter():
 def test_shipped_cases_build():
     """ctpg train wing_rock: default (NN, 3 -> 8 -> 2: 50 parameters), constant (2), baseline (2, Gamma = 0);
     16 scenarios (phi0 x amplitude x w_p x w_bias), each with its own W."""
-    from ctpg import config
+    from ctpg.runs import config
 
     probs = {c: config.build_problem(config.load("wing_rock", c)) for c in ("default", "constant", "baseline")}
     assert [p.n_params for p in probs.values()] == [50, 2, 2]
@@ -95,12 +95,15 @@ def test_frozen_estimate_operating_points_are_equilibria_with_the_jacobian_poles
     import jax
     import jax.numpy as jnp
 
-    from ctpg import analysis
+    from ctpg.signoff.margins import margins
+    from ctpg.signoff.operating_points import operating_points
+    from ctpg.solve.linearise import linearise
+    from ctpg.systems import wing_rock
     from ctpg.systems.wing_rock import HOLD, N_THETA, W_NOMINAL, WingRockTrimError
 
     prob = wing_rock_problem(policy="constant", noise=0.0, lam0=5.0, gamma0=2.0, phi0=[0.0], amplitude=[0.2],
                              plant_params={"w_p": [0.6918, 1.2]})  # scenarios with two W: the plant takes the point's W
-    pts = analysis.operating_points(prob, prob.p0, {"phi_ref_deg": [-10.0, 20.0], "scale": [1.5], "t_over_T": [0.5]})
+    pts = operating_points(wing_rock.SYSTEM, prob, prob.p0, {"phi_ref_deg": [-10.0, 20.0], "scale": [1.5], "t_over_T": [0.5]})
     assert pts.converged.all() and np.all(pts.residual < 1e-12) and pts.hold == HOLD
     s, r, W, t = pts.s[1], pts.r[1], pts.theta[1], pts.t[1]
     phi = np.radians(20.0)
@@ -111,10 +114,10 @@ def test_frozen_estimate_operating_points_are_equilibria_with_the_jacobian_poles
     assert np.max(np.abs(np.asarray(f(jnp.asarray(s))))) < 1e-12
     kept = np.r_[0:2, 2 + N_THETA : prob.n_s]
     J = np.asarray(jax.jacfwd(f)(jnp.asarray(s)))[np.ix_(kept, kept)]
-    lin = analysis.linearise(prob, prob.p0, t, s, r, W, hold=pts.hold)
+    lin = linearise(prob, prob.p0, t, s, r, W, hold=pts.hold)
     np.testing.assert_allclose(np.sort_complex(lin.closed_loop.poles()), np.sort_complex(np.linalg.eigvals(J)), rtol=1e-9, atol=1e-10)
-    assert np.max(np.real(lin.closed_loop.poles())) < 0 and analysis.margins(lin.loop_at_input(0))["pm_deg"] > 30.0
+    assert np.max(np.real(lin.closed_loop.poles())) < 0 and margins(lin.loop_at_input(0))["pm_deg"] > 30.0
     with pytest.raises(WingRockTrimError, match="grid.scale: must be > 0"):
-        analysis.operating_points(prob, prob.p0, {"scale": [0.0, 1.0]})
+        operating_points(wing_rock.SYSTEM, prob, prob.p0, {"scale": [0.0, 1.0]})
     with pytest.raises(WingRockTrimError, match="grid.scale: the problem's scenarios share one W"):
-        analysis.operating_points(wing_rock_problem(policy="constant"), prob.p0, {"scale": [1.5]})
+        operating_points(wing_rock.SYSTEM, wing_rock_problem(policy="constant"), prob.p0, {"scale": [1.5]})

@@ -7,8 +7,8 @@ import sys
 
 import numpy as np
 
-from ctpg import config
-from ctpg.simulation import simulate
+from ctpg.runs import config
+from ctpg.signoff.simulation import simulate
 from ctpg.systems import missile as ms
 
 case, params = sys.argv[1], sys.argv[2]

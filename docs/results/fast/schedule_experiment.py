@@ -15,9 +15,10 @@ import time
 
 import numpy as np
 
-from ctpg import config
-from ctpg.ensemble import Ensemble
-from ctpg.training import BFGS, Adam, ensemble_evaluator, optimise
+from ctpg.optimise.driver import ensemble_evaluator, minimise
+from ctpg.optimise.phases import BFGS, Adam
+from ctpg.runs import config
+from ctpg.solve.ensemble import Ensemble
 
 TARGET = 1.993292
 name, spec = sys.argv[1], json.loads(sys.argv[2])
@@ -41,7 +42,7 @@ def callback(rec, state):
     return rec.evaluations >= budget
 
 
-res = optimise(ensemble_evaluator(ensemble), built.problem.p0, phases, callback=callback)
+res = minimise(ensemble_evaluator(ensemble), built.problem.p0, phases, callback=callback)
 out = {"name": name, "seed": seed, "spec": spec, "hit": hit, "final_J": rows[-1][2], "evals": rows[-1][4],
        "stop": res.stop_reasons, "curve": [r for r in rows if r[0] % 10 == 0 or r is rows[-1]]}
 with open(f"{name}-s{seed}.json", "w") as fh:

@@ -1,6 +1,6 @@
 """Linear plant with static state feedback and quadratic cost: the closed-form test case.
 
-``x' = A x + B u``, ``u = W x`` (policy :class:`ctpg.policies.Linear`), running cost
+``x' = A x + B u``, ``u = W x`` (policy :class:`ctpg.model.policies.Linear`), running cost
 ``L = x^T Q x + u^T R u``, terminal cost ``phi = x^T S x``. With
 ``A_cl = A + B W`` Hurwitz and ``P`` the solution of the Lyapunov equation
 ``A_cl^T P + P A_cl + Q + W^T R W = 0``, the cost from ``x_0`` over ``[0, T]`` is
@@ -20,10 +20,10 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.linalg as sla
 
-from ctpg.policies import Linear
-from ctpg.problem import Cost, L2Regulariser, Problem, SolverSettings, StateBounds
-from ctpg.scenarios import Scenarios
-from ctpg.structures import StaticFeedback
+from ctpg.model.policies import Linear
+from ctpg.model.problem import Cost, L2Regulariser, Problem, SolverSettings, StateBounds
+from ctpg.model.scenarios import Scenarios
+from ctpg.model.structures import StaticFeedback
 
 Array = jax.Array
 

@@ -1,7 +1,7 @@
 """Damped pendulum with an NN-scheduled PID law: a small nonlinear closed loop.
 
 Plant ``theta'' = -(g/l) sin(theta) - b theta' + u / (m l^2)``, state
-``x = [theta, omega]``, output ``y = x``. Controller :class:`ctpg.structures.PID`
+``x = [theta, omega]``, output ``y = x``. Controller :class:`ctpg.model.structures.PID`
 tracking ``r = [theta_ref]`` with gains ``(K_P, K_I, K_D)`` from a bounded MLP
 scheduled on ``(e, theta, omega)``. Cost ``L = (theta - theta_ref)^2 + w_u u^2``,
 terminal ``phi = w_f (theta - theta_ref)^2 + w_f omega^2``, regulariser
@@ -14,16 +14,18 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping, Sequence
+from importlib import resources
 from typing import ClassVar
 
 import jax
 import jax.numpy as jnp
 
-from ctpg.policies import MLP, Bounded
-from ctpg.problem import Cost, L2Regulariser, PlantParameters, Problem, SolverSettings, StateBounds
-from ctpg.scenarios import Scenarios
-from ctpg.signals import SignalNames, Surface, Tracking
-from ctpg.structures import PID
+from ctpg.model.policies import MLP, Bounded
+from ctpg.model.problem import Cost, L2Regulariser, PlantParameters, Problem, SolverSettings, StateBounds
+from ctpg.model.scenarios import Scenarios
+from ctpg.model.signals import SignalNames, Surface, Tracking
+from ctpg.model.structures import PID
+from ctpg.model.system import System
 
 Array = jax.Array
 
@@ -102,3 +104,8 @@ def pendulum_problem(
         failure_cost=failure_cost,
         names=NAMES,
     )
+
+
+#: The pendulum PID as the command-line tool knows it (``ctpg train pendulum``).
+SYSTEM = System(factory=pendulum_problem, name="pendulum", cases=("default",),
+                configs=resources.files("ctpg.systems").joinpath("configs", "pendulum"))

@@ -19,14 +19,14 @@ Measurement ``y = x + n(t)``: a deterministic multi-sine sensor noise (amplitude
 ``noise * (0.005 rad, 0.05 rad/s)``, frequencies 31-53 rad/s), which makes the filter bandwidth
 a real trade: a wide filter passes the noise, amplified by the derivative, into ``Y``.
 
-Controller (:class:`ctpg.structures.CompositeAdaptive`)
+Controller (:class:`ctpg.model.structures.CompositeAdaptive`)
 -----------------------------------------------------
 Reference model ``x_ref' = A_ref x_ref + B_ref r(t)``, ``A_ref = [[0, 1], [-w_n^2, -2 zeta w_n]]``,
 ``B_ref = [0, w_n^2]`` (controller states ``z = x_ref``, from 0); baseline
 ``u_base = K_x^T y + k_r r`` with ``A + B K_x^T = A_ref`` (``A = [[0, 1], [0, 0]]``,
 ``B = [0, L_delta]``), ``k_r = w_n^2 / L_delta``; direct MRAC term
 ``m_direct = Gamma Phi(y) e^T P B`` with ``e = y - x_ref`` and ``A_ref^T P + P A_ref = -I``
-(Lavretsky & Wise 2013, Ch. 9); the observation :class:`ctpg.structures.FilteredDerivative`
+(Lavretsky & Wise 2013, Ch. 9); the observation :class:`ctpg.model.structures.FilteredDerivative`
 (filter ``lam / (s + lam)``); composite update ``- gamma Phi_f (Phi_f^T theta_hat - Y_f)``;
 ``u = u_base - Phi(y)^T theta_hat``. The tuned gains ``K = [lam, gamma]``.
 
@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping, Sequence
+from importlib import resources
 from typing import ClassVar
 
 import equinox as eqx
@@ -62,11 +63,12 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.linalg as sla
 
-from ctpg.policies import MLP, Bounded, Constant
-from ctpg.problem import Cost, L2Regulariser, PlantParameters, Problem, SolverSettings, StateBounds
-from ctpg.scenarios import Scenarios
-from ctpg.signals import SignalNames, Tracking
-from ctpg.structures import CompositeAdaptive, FilteredDerivative
+from ctpg.model.policies import MLP, Bounded, Constant
+from ctpg.model.problem import Cost, L2Regulariser, PlantParameters, Problem, SolverSettings, StateBounds
+from ctpg.model.scenarios import Scenarios
+from ctpg.model.signals import SignalNames, Tracking
+from ctpg.model.structures import CompositeAdaptive, FilteredDerivative
+from ctpg.model.system import System
 
 Array = jax.Array
 
@@ -113,9 +115,6 @@ class WingRock:
         n = jnp.stack([_sines(t, NOISE_PHI), _sines(t, NOISE_P)])
         return (x + self.noise * n).astype(x.dtype)
 
-    def operating_points(self, problem: Problem, p: Array, grid: Mapping[str, Sequence[float]] | None = None):
-        """Frozen-estimate equilibria for :mod:`ctpg.analysis` (``ctpg analyse``); see :func:`operating_points`."""
-        return operating_points(problem, p, grid)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -298,7 +297,7 @@ def trim(problem: Problem, p: Array, phi_ref: Array, scale: Array, t: Array, W0:
     ``r`` (the amplitude with ``r(t) = phi_ref``), plant parameters, the max abs residual of the solved equations,
     Newton's success flag.
     """
-    from ctpg.analysis import newton
+    from ctpg.signoff.operating_points import newton
 
     dtype = problem.p0.dtype
     p = jnp.asarray(p, dtype)
@@ -340,7 +339,7 @@ def operating_points(problem: Problem, p: Array, grid: Mapping[str, Sequence[flo
     linearisation: the adaptation is slow against the roll loop it corrects), and breaks the loop at the
     aileron ``delta``. A grid axis may be replaced by ``grid``; raises :class:`WingRockTrimError` for a bad one.
     """
-    from ctpg.analysis import OperatingPoints, check_axes
+    from ctpg.signoff.operating_points import OperatingPoints, check_axes
 
     given = check_axes(grid, tuple(DEFAULT_GRID), WingRockTrimError, "operating-point grid")
     axes = {k: given.get(k, np.asarray(v, float)) for k, v in DEFAULT_GRID.items()}
@@ -375,9 +374,9 @@ def compare(params: Mapping[str, np.ndarray | None], **problem_kwargs) -> dict[s
 
     Returns, per design: ``J`` (mean cost, without the regulariser), ``rms_e_phi`` (rad, over all
     scenarios and times), ``est_err`` (``||theta_hat(t) - theta|| / ||theta||``, mean over
-    scenarios, ``(T,)``), ``est_err_final``, ``t`` and the :class:`ctpg.simulation.Trajectories`.
+    scenarios, ``(T,)``), ``est_err_final``, ``t`` and the :class:`ctpg.signoff.simulation.Trajectories`.
     """
-    from ctpg.simulation import simulate
+    from ctpg.signoff.simulation import simulate
 
     out: dict[str, dict[str, object]] = {}
     for kind, p in params.items():
@@ -389,3 +388,8 @@ def compare(params: Mapping[str, np.ndarray | None], **problem_kwargs) -> dict[s
         out[kind] = dict(J=float(np.mean(traj.cost)), rms_e_phi=float(np.sqrt(np.mean(e_phi**2))), est_err=err.mean(axis=0),
                          est_err_final=float(err[:, -1].mean()), t=traj.t, traj=traj, n_failed=int(np.sum(traj.status != 0)))
     return out
+
+
+#: Wing rock as the command-line tool knows it (``ctpg train wing_rock``).
+SYSTEM = System(factory=wing_rock_problem, name="wing_rock", cases=("default", "constant", "baseline"),
+                configs=resources.files("ctpg.systems").joinpath("configs", "wing_rock"), operating_points=operating_points)

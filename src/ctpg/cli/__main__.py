@@ -1,0 +1,3 @@
+from ctpg.cli.main import main
+
+raise SystemExit(main())

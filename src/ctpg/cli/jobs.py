@@ -1,0 +1,546 @@
+"""Jobs behind the command-line tool: train, evaluate, simulate, reproduce, plot, for any problem.
+
+Each job takes a validated :class:`ctpg.runs.config.ExperimentConfig` (or a run directory);
+the command-line tool (:mod:`ctpg.cli.main`) only parses arguments and calls them. The
+config layer (:func:`ctpg.runs.config.build`) turns a config into the library's objects;
+:func:`ctpg.runs.recorder.tune_in` does the training. Nothing here knows a particular plant: names
+of signals and scenario labels come from the problem.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import shutil
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ctpg.model._validation import ConfigError, invalid, section_from_dict
+from ctpg.model.policies import Constant
+from ctpg.model.problem import Problem
+from ctpg.model.signals import column_names
+from ctpg.optimise.records import Record, TrainState
+from ctpg.reporting.analysis import write_analysis
+from ctpg.reporting.export import write_export
+from ctpg.reporting.progress import bar as progress_bar
+from ctpg.reporting.validation import _slug, write_validation
+from ctpg.runs import config as cfgmod
+from ctpg.runs import rundir
+from ctpg.runs.config import ExperimentConfig
+from ctpg.runs.recorder import RunError, load_run, refuse_existing_run, tune_in
+from ctpg.signoff.export import DEFAULT_POINTS, ExportError, schedule_export
+from ctpg.signoff.margins import Case, analyse_cases
+from ctpg.signoff.montecarlo import Controller, ValidationError, ValidationSettings, default_settings, validate
+from ctpg.signoff.operating_points import operating_points
+from ctpg.solve import distributed
+from ctpg.solve.ensemble import Ensemble
+from ctpg.solve.results import STATUS_NAMES
+
+
+def _log(s: str) -> None:
+    print(s, file=sys.stderr)
+
+
+# ----------------------------------------------------------------------- train
+#: What ``--resume`` may change in a run's recorded config: the phases' iteration caps.
+RESUMABLE_CHANGES = {"adam": ("iterations",), "bfgs": ("iterations",)}
+
+
+def train(
+    cfg: ExperimentConfig | None,
+    out: Path,
+    *,
+    resume: bool = False,
+    resume_changes: dict[str, dict[str, Any]] | None = None,
+    stop_after: int | None = None,
+    progress: bool = True,
+    figures: bool = True,
+    log: Callable[[str], None] = _log,
+) -> dict[str, Any]:
+    """Train the config's policy (Algorithm 2) into the run directory ``out``.
+
+    ``resume`` continues from ``out/checkpoint.pkl`` with ``out/config.toml`` (``cfg`` is
+    then ignored); ``resume_changes`` may raise or lower the phases' iteration caps
+    (:data:`RESUMABLE_CHANGES`; a finished run whose last phase stopped at its cap is
+    extended), and the new caps are recorded in ``config.toml``. ``stop_after`` stops
+    cleanly after that many iterations in total (a later ``resume`` continues). Returns
+    the summary (also in ``summary.json``); on processes other than 0 of a multi-process
+    run, which write nothing, only its ``interrupted`` and ``stopped_at_iteration``.
+    """
+    out = Path(out)
+    if resume and not (out / "config.toml").exists():
+        raise FileNotFoundError(f"{out} holds no run to resume (config.toml is missing)")
+    primary = distributed.is_primary()  # other processes of a multi-process run only compute
+    if primary:
+        out.mkdir(parents=True, exist_ok=True)
+    with rundir.RunLock(out) if primary else contextlib.nullcontext():  # the config is read and written under the run's lock too
+        if resume:
+            rundir.load_checkpoint(out, warn=lambda s: None)  # a usable checkpoint before the config changes
+            cfg = cfgmod.from_dict(cfgmod.read_toml(out / "config.toml"))
+            for section, keys in (resume_changes or {}).items():
+                bad = sorted(set(keys) - set(RESUMABLE_CHANGES.get(section, ())))
+                if bad:
+                    raise ValueError(f"--resume cannot change {', '.join(f'{section}.{k}' for k in bad)}")
+            if resume_changes:
+                cfg = cfg.replace(**resume_changes)
+        else:
+            refuse_existing_run(out)
+        assert cfg is not None
+        built = cfgmod.build(cfg)
+        if primary and (resume_changes or not resume):
+            rundir.atomic_write_text(out / "config.toml", cfgmod.to_toml(cfg))
+
+        def stop(rec: Record, st: TrainState) -> bool:
+            return stop_after is not None and st.iteration >= stop_after
+
+        result = tune_in(built.problem, out, method=built.method, phases=built.phases, callback=stop, resume=resume,
+                         progress=progress, checkpoint_every=cfg.output.checkpoint_every, figures=figures, log=log,
+                         target_J=cfg.training.target_J,
+                         summary_extra={"problem": cfg.experiment.problem, "case": cfg.experiment.case,
+                                     "schedule": cfg.experiment.schedule, "seed": cfg.experiment.seed})
+    if not primary:
+        return {"interrupted": result.interrupted, "stopped_at_iteration": result.state.iteration - 1}
+    summ = json.loads((out / "summary.json").read_text())
+    summ["stopped_at_iteration"] = result.state.iteration - 1
+    return summ
+
+
+def plot_run(out: Path) -> list[Path]:
+    """(Re)generate a run directory's figures from its config, history and best parameters."""
+    from ctpg.reporting import figures as fig
+
+    run = load_run(out)
+    if run.problem is None:
+        raise ValueError(f"{out}: no config.toml, so the problem is unknown; use ctpg.reporting.figures.run_figures from Python")
+    return fig.run_figures(run.problem, run.params_best, run.history, Path(out) / "figures")
+
+
+# -------------------------------------------------------------------- evaluate
+def starting_params(problem: Problem, params: str | None, init: str | None) -> np.ndarray:
+    """``--params`` (a file or run directory), ``--init zeros``, or the policy's own initial values."""
+    if params is not None:
+        return rundir.load_params(params, problem.n_params)
+    if init == "zeros":
+        return np.zeros(problem.n_params)
+    return np.asarray(problem.p0, dtype=float)
+
+
+def _labels(problem: Problem, j: int) -> dict[str, float]:
+    return {k: float(v[j]) for k, v in problem.scenarios.labels.items()}
+
+
+def evaluate(cfg: ExperimentConfig, *, params: str | None = None, init: str | None = None,
+             method: str | None = None, repeats: int = 1) -> dict[str, Any]:
+    """Cost and gradient at one parameter vector, with per-scenario results.
+
+    ``wall_s`` is the median time of ``repeats`` calls after compilation (each listed in
+    ``wall_s_all``); the first call is timed too, so ``repeats >= 3`` gives a steady figure.
+    """
+    if repeats < 1:
+        raise ValueError(f"--repeats must be >= 1, got {repeats}")
+    built = cfgmod.build(cfg, method=method)
+    prob = built.problem
+    p = starting_params(prob, params, init)
+    ens = Ensemble(prob, built.method)
+    compile_s = ens.compile()
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        res = ens(p)
+        times.append(time.perf_counter() - t)
+    ps = res.per_scenario
+    status = np.asarray(ps.status)
+    return {
+        "J": float(res.J),
+        "grad_norm": res.grad_norm,
+        "n_params": prob.n_params,
+        "n_scenarios": len(prob.scenarios),
+        "n_failed": res.n_failed,
+        "method": built.method.name,
+        "dtype": cfg.experiment.dtype,
+        "compile_s": compile_s,
+        "wall_s": float(np.median(times)),
+        "wall_s_all": times,
+        "n_devices": ens.n_devices,
+        "n_processes": distributed.process_count(),
+        "grad": np.asarray(res.grad, dtype=float).tolist(),
+        "per_scenario": [
+            {
+                **_labels(prob, j),
+                "cost": float(ps.cost[j]),
+                "failed": bool(status[j] != 0),
+                "status": STATUS_NAMES[int(status[j])],
+                "fwd_steps": int(ps.fwd_accepted[j] + ps.fwd_rejected[j]),
+                "bwd_steps": int(ps.bwd_accepted[j] + ps.bwd_rejected[j]),
+                **({"x0_error": rundir.finite_or_none(float(ps.x0_error[j]))} if built.method.name == "backsolve" else {}),
+            }
+            for j in range(len(prob.scenarios))
+        ],
+    }
+
+
+# -------------------------------------------------------------------- simulate
+def simulate_job(cfg: ExperimentConfig, *, gains: tuple[float, ...] | None = None, params: str | None = None,
+                 scenario: Mapping[str, float] | None = None, plant_params: Mapping[str, float] | None = None,
+                 csv_path: str | None = None, plot_path: str | None = None) -> dict[str, Any]:
+    """Closed-loop simulation(s) with constant gains or a trained policy.
+
+    ``scenario`` picks scenarios by their labels (all that match; a point off the grid
+    when every label is given); a point that also names plant states or references (e.g. the
+    missile's ``alpha``, as ``ctpg validate`` replays print) is built as validation builds its
+    samples (:func:`ctpg.signoff.montecarlo.scenarios_at`). ``plant_params`` sets plant parameters in
+    every scenario.
+    """
+    from ctpg.model.policies import Constant
+    from ctpg.signoff.simulation import simulate
+
+    prob = cfgmod.build_problem(cfg)
+    extra = set(scenario or {}) - set(prob.scenarios.labels)
+    if scenario and not (extra and extra <= {*prob.names.x, *prob.names.r}):
+        prob = prob.with_(scenarios=prob.scenarios.select(scenario))
+    elif scenario:
+        from ctpg.signoff.montecarlo import scenarios_at
+
+        prob = prob.with_(scenarios=scenarios_at(prob, {k: [v] for k, v in scenario.items()}, "--scenario"))
+    if plant_params:
+        prob.parameters.check(plant_params, "--plant-params")
+        prob = prob.with_(scenarios=prob.scenarios.with_params(plant_params))
+    if gains is not None:
+        n = prob.structure.n_gains
+        if len(gains) != n:
+            raise ValueError(f"--gains: the problem has {n} gains ({', '.join(prob.names.K)}), got {len(gains)} numbers")
+        traj = simulate(prob, None, policy=Constant(list(gains), prob.p0.dtype))
+    else:
+        if params is None:
+            raise ValueError("simulate needs --gains or --params")
+        traj = simulate(prob, rundir.load_params(params, prob.n_params))
+    names = prob.names
+    out = {
+        "source": {"gains": dict(zip(names.K, gains))} if gains is not None else {"params": str(params)},
+        "n_scenarios": len(prob.scenarios),
+        "plant_params": {k: float(v) for k, v in zip(prob.parameters.names, prob.theta[0])} if prob.n_theta else {},
+        "per_scenario": [
+            {
+                **_labels(prob, j),
+                "cost": rundir.finite_or_none(float(traj.cost[j])),
+                "failed": bool(traj.status[j] != 0),
+                "status": STATUS_NAMES[int(traj.status[j])],
+                "status_code": int(traj.status[j]),
+                "t_end": rundir.finite_or_none(float(traj.t_end[j])),
+                "final_state": {n: rundir.finite_or_none(float(v)) for n, v in zip(names.x, traj.final_state[j])},
+            }
+            for j in range(len(prob.scenarios))
+        ],
+    }
+    if csv_path:
+        write_trajectory_csv(Path(csv_path), prob, traj)
+    if plot_path:
+        from ctpg.reporting import figures as fig
+
+        src = ("constant gains " + ", ".join(f"{k}={v:g}" for k, v in zip(names.K, gains))) if gains is not None else "trained policy"
+        if len(prob.scenarios) == 1:
+            point = ", ".join(f"{k} = {v:g}" for k, v in _labels(prob, 0).items())
+            fig.single_simulation_plot(traj, names, Path(plot_path), title=f"{point} ({src})")
+        else:
+            fig.time_histories(traj, names, prob.scenarios.labels, Path(plot_path))
+    return out
+
+
+def write_trajectory_csv(path: Path, problem: Problem, traj: Any) -> None:
+    """Every signal at the save times, one block of rows per scenario, with its labels and status."""
+    names = problem.names
+    cols = column_names(names)
+    labels = list(problem.scenarios.labels)
+    head = ["scenario", *labels, "status", "t_end", "t", *[c for c, _, _ in cols]]
+    data = {"x": traj.x, "xc": traj.xc, "y": traj.y, "r": traj.r, "u": traj.u, "K": traj.K}
+    lines = [",".join(head)]
+    for j in range(traj.x.shape[0]):
+        fixed = [str(j), *(repr(float(problem.scenarios.labels[k][j])) for k in labels),
+                 STATUS_NAMES[int(traj.status[j])].replace(" ", "_"), repr(float(traj.t_end[j]))]
+        for i, t in enumerate(traj.t):
+            lines.append(",".join([*fixed, repr(float(t)), *(repr(float(data[g][j, i, k])) for _, g, k in cols)]))
+    rundir.atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+# ------------------------------------------------------------------- reproduce
+def reproduce(out: Path, *, problem: str = "missile", cases: tuple[str, ...] | None = None,
+              overrides: dict[str, dict[str, Any]] | None = None, progress: bool = True, resume: bool = False,
+              config_file: str | None = None) -> Path:
+    """Train the cases of a built-in problem (default: its ``reproduced`` cases, the missile's
+    paper three; else all) and write ``table.md`` beside their run directories (with the paper's
+    numbers where the system has a ``paper_table``)."""
+    from ctpg.reporting import figures as fig
+
+    entry = cfgmod.BUILTIN.get(problem)
+    if entry is None:
+        raise ValueError(f"reproduce: {problem!r} is not a built-in problem with cases ({', '.join(cfgmod.BUILTIN)})")
+    cases = tuple(cases or entry.reproduced or entry.cases)
+    paper = dict(entry.paper_table or {})
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    summaries, histories = {}, {}
+    for case in cases:
+        cfg = cfgmod.load(problem, case, config_file)
+        if overrides:
+            cfg = cfg.replace(**overrides)
+        run = out / case
+        if (run / "summary.json").exists() and json.loads((run / "summary.json").read_text()).get("finished"):
+            summaries[case] = json.loads((run / "summary.json").read_text())  # done in an earlier call
+        else:
+            summaries[case] = train(cfg, run, resume=resume and (run / "checkpoint.pkl").exists(), progress=progress)
+        histories[case] = rundir.read_history(run / "history.csv")
+    fig.learning_curves(histories, out / "learning_curves.png", title="Learning curves (paper, Fig. 2)")
+    first = cases[0]
+    for png in (out / first / "figures").glob("*.png"):
+        shutil.copy(png, out / f"{first}_{png.name}")
+    rundir.atomic_write_text(out / "table.md", results_table(summaries, paper))
+    return out / "table.md"
+
+
+def results_table(summaries: dict[str, dict[str, Any]], paper: Mapping[str, Mapping[str, Any]]) -> str:
+    """The paper's Table 4 (where known) and ours side by side (markdown)."""
+    cases = list(summaries)
+
+    def cols(c: str) -> list[str]:
+        return [f"{c} (paper)", f"{c} (ctpg)"] if c in paper else [f"{c} (ctpg)"]
+
+    head = "| | " + " | ".join(x for c in cases for x in cols(c)) + " |"
+    sep = "| --- |" + " --- |" * sum(len(cols(c)) for c in cases)
+
+    def row(label: str, ours: Callable[[dict[str, Any]], str], theirs: Callable[[Mapping[str, Any]], str]) -> str:
+        cells = []
+        for c in cases:
+            if c in paper:
+                cells.append(theirs(paper[c]))
+            cells.append(ours(summaries[c]))
+        return f"| {label} | " + " | ".join(cells) + " |"
+
+    def failures(s: dict[str, Any]) -> str:
+        if s["iterations_with_failures"] == 0:
+            return "none"
+        return f"{s['iterations_with_failures']} iterations with failed scenarios ({s['failed_scenarios_total']} in total)"
+
+    lines = [
+        "# Policy learning results: the paper's Table 4 beside ctpg's",
+        "",
+        head,
+        sep,
+        row("final cost J*", lambda s: f"{s['final_J']:.6f} (best {s['best_J']:.6f})", lambda p: f"{p['J']:.6f}"),
+        row("number of iterations", lambda s: f"{s['iterations']} ({s['adam_iterations']} Adam + {s['bfgs_iterations']} BFGS + init)",
+            lambda p: p["iterations"]),
+        row("computation time [s]", lambda s: f"{s['total_wall_s']:.1f} (+{s['compile_s']:.1f} compile)", lambda p: f"{p['time_s']:.1f}"),
+        row("time per iteration [s]", lambda s: f"{s['per_iteration_s']:.3f}", lambda p: f"{p['per_iter_s']:.3f}"),
+        row("training failure", failures, lambda p: p["failure"]),
+        "",
+        ("Paper: Julia, float32, quad-core 2.8 GHz laptop, CPU multi-threading. " if paper else "")
+        + "ctpg: JAX/diffrax, " + ", ".join(sorted({s['dtype'] for s in summaries.values()})) + ", this machine "
+        f"({rundir.meta()['cpu_count']} cores). Stop reasons: "
+        + "; ".join(f"{c}: {', '.join(s['stop_reasons']) or 'n/a'}" for c, s in summaries.items()),
+        "",
+    ]
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------- analyse
+def analysis_cases(run_dir: Path, compare: Sequence[str | Path]) -> tuple[list[Case], dict[str, Any]]:
+    """The cases of ``ctpg analyse``: the run's trained and untrained policy and each compared run's, with the
+    system each one's config names (case name -> system)."""
+    run = load_run(run_dir)
+    if run.problem is None:
+        raise RunError(f"{run_dir}: no config.toml, so the problem cannot be rebuilt for the analysis")
+    system = cfgmod.resolve_system(run.config.experiment.problem)
+    cases = [Case("learned", run.problem, run.params_best, f"{run_dir} (params_best.npy)"),
+             Case("untrained", run.problem, np.asarray(run.problem.p0), "the same config's initial parameters (same seed)")]
+    systems = {"learned": system, "untrained": system}
+    for other in compare:
+        o = load_run(other)
+        if o.problem is None:
+            raise RunError(f"--compare {other}: no config.toml, so the problem cannot be rebuilt")
+        name = (o.config.experiment.case if o.config is not None and o.config.experiment.case else Path(other).name) or "compared"
+        while name in {c.name for c in cases}:
+            name += "'"
+        cases.append(Case(name, o.problem, o.params_best, f"{other} (params_best.npy)"))
+        systems[name] = cfgmod.resolve_system(o.config.experiment.problem)
+    return cases, systems
+
+
+def analyse_run(run_dir: str | Path, *, out: str | Path | None = None, compare: Sequence[str | Path] = (),
+                grid: Mapping[str, Sequence[float]] | None = None, figures: bool = True, progress: bool = True) -> dict[str, Any]:
+    """``ctpg analyse``: the trained policy of ``run_dir`` (and the untrained one, and each ``compare`` run's)
+    at its system's operating points (:func:`ctpg.signoff.margins.analyse_cases`), written to ``out`` (default
+    ``RUN_DIR/analysis``, :func:`ctpg.reporting.analysis.write_analysis`). Returns ``analysis.json``'s content
+    with ``files``. Raises :class:`ctpg.runs.recorder.RunError` for a directory that is not a run,
+    :class:`ctpg.solve.linearise.AnalysisError` when the system has no operating points."""
+    run_dir = Path(run_dir)
+    command = "ctpg analyse " + " ".join([str(run_dir), *(f"--compare {c}" for c in compare)])
+    cases, systems = analysis_cases(run_dir, compare)
+    bar = progress_bar(len(cases), unit="policy", desc="analyse", enabled=progress)
+    try:
+        result = analyse_cases(cases, lambda c: operating_points(systems[c.name], c.problem, c.p, grid), on_case=lambda c: bar.update(1))
+    finally:
+        bar.close()
+    files = write_analysis(result, run_dir / "analysis" if out is None else Path(out), figures=figures, title=str(run_dir),
+                           command=command)
+    return {**result.to_json(), "files": [str(f) for f in files]}
+
+
+# ---------------------------------------------------------------------- export
+def export_run(run_dir: str | Path, *, out: str | Path | None = None, grid: str | Path | Mapping[str, Any] | None = None,
+               points: int = DEFAULT_POINTS) -> list[Path]:
+    """``ctpg export``: write the run's best policy as the files of the module docstring into ``out``
+    (default ``RUN_DIR/export``); ``grid``: a file or mapping of table axes (default: the training envelope,
+    ``points`` per axis). Returns the paths written. Raises :class:`ExportError` (policy not exportable,
+    no scheduling variables, bad grid), :class:`ctpg.runs.recorder.RunError` (not a run directory)."""
+    run_dir = Path(run_dir)
+    run = load_run(run_dir)
+    if run.problem is None:
+        raise RunError(f"{run_dir}: no config.toml, so the problem cannot be rebuilt for the export")
+    command = f"ctpg export {run_dir}" + (f" --grid {grid}" if isinstance(grid, str | Path) else "")
+    axes = cfgmod.read_grid(grid, ExportError) if isinstance(grid, str | Path) else grid
+    ex = schedule_export(run.problem, run.params_best, grid=axes, points=points)
+    return write_export(ex, run_dir / "export" if out is None else Path(out), source=f"{run_dir} (params_best.npy)", command=command)
+
+
+
+
+# -------------------------------------------------------------------- validate
+# ------------------------------------------------------ controllers by name
+def settings_for(problem: Problem, spec: str, table: Mapping[str, Any] | None = None) -> ValidationSettings:
+    """The uncertainty model for a problem: its system's (:attr:`ctpg.System.validation`, else
+    :func:`ctpg.signoff.montecarlo.default_settings`), with the ``[validation]`` ``table`` merged over it."""
+    base = cfgmod.resolve_system(spec).validation
+    settings = default_settings(problem) if base is None else section_from_dict(ValidationSettings, base, "validation")
+    return settings.merged(table or {})
+
+
+def validation_table(path: str | Path | None, only: bool = False) -> dict[str, Any]:
+    """The ``[validation]`` table of a TOML file (``only``: refuse other sections)."""
+    if path is None:
+        return {}
+    data = cfgmod.read_toml(path)
+    other = sorted(set(data) - {"validation"})
+    if only and other:
+        raise ConfigError(f"{path}: with a run directory the problem is the run's; the file may only hold [validation], "
+                          f"not {', '.join(f'[{k}]' for k in other)}")
+    table = data.get("validation", {})
+    if not isinstance(table, Mapping):
+        raise ConfigError(f"{path}: [validation] must be a table")
+    return dict(table)
+
+
+def run_controller(run_dir: str | Path, label: str | None = None, initial: bool = False) -> tuple[Controller, Any]:
+    """The controller of a run directory (its ``config.toml`` and best parameters; ``initial``:
+    its initial policy) and its config."""
+    run = Path(run_dir)
+    if not (run / "config.toml").exists():
+        raise ValidationError(f"{run} is not a run directory of the command-line tool (no config.toml)")
+    cfg = cfgmod.from_dict(cfgmod.read_toml(run / "config.toml"))
+    problem = cfgmod.build_problem(cfg)
+    replay = f"{cfg.experiment.problem} --config {run / 'config.toml'}"
+    if initial:
+        return Controller(label or f"{run.name} (initial)", problem, np.asarray(problem.p0, float), replay), cfg
+    p = rundir.load_params(run, problem.n_params)
+    return Controller(label or run.name, problem, p, f"{replay} --params {run}"), cfg
+
+
+def problem_controller(cfg: Any, spec: str, *, case: str | None, config: str | None, gains: Sequence[float] | None,
+                       params: str | None) -> Controller:
+    """The controller of a problem config: constant ``gains``, ``params`` (a file or run
+    directory), or neither: the problem's initial policy (untrained)."""
+    problem = cfgmod.build_problem(cfg)
+    replay = spec + (f" --case {case}" if case else "") + (f" --config {config}" if config else "")
+    if gains is not None:
+        n = problem.structure.n_gains
+        if len(gains) != n:
+            raise ValidationError(f"--gains: the problem has {n} gains ({', '.join(problem.names.K)}), got {len(gains)} numbers")
+        prob = problem.with_(policy=Constant(list(gains), problem.p0.dtype))
+        text = ",".join(repr(float(g)) for g in gains)
+        return Controller("gains " + ", ".join(f"{k}={g:g}" for k, g in zip(problem.names.K, gains)), prob,
+                          np.asarray(prob.p0, float), f"{replay} --gains {text}")
+    if params is not None:
+        return Controller(Path(params).stem if Path(params).is_file() else Path(params).name, problem,
+                          rundir.load_params(params, problem.n_params), f"{replay} --params {params}")
+    return Controller("initial", problem, np.asarray(problem.p0, float), replay)
+
+
+def compared_controller(item: str) -> Controller:
+    """A ``--compare`` entry: ``[LABEL=]RUN_DIR`` or ``[LABEL=]CONFIG.toml,PARAMS`` (a full config
+    as a run directory keeps it, e.g. ``docs/results/config_constant.toml``, and its parameters)."""
+    label, eq, rest = item.partition("=")
+    if not eq:
+        label, rest = "", item
+    if "," not in rest:
+        return run_controller(rest, label or None)[0]
+    config, params = rest.split(",", 1)
+    exp = cfgmod.read_toml(config).get("experiment", {})
+    spec = exp.get("problem") if isinstance(exp, Mapping) else None
+    if not isinstance(spec, str):
+        raise ValidationError(f"--compare {item}: {config} names no experiment.problem (a run's config.toml does)")
+    cfg = cfgmod.load(spec, None, config, ignore=("validation",))
+    ctrl = problem_controller(cfg, spec, case=None, config=config, gains=None, params=params)
+    return dataclasses.replace(ctrl, label=label) if label else ctrl
+
+
+def validate_job(source: str, *, samples: int, seed: int, case: str | None = None, config: str | None = None,
+        gains: Sequence[float] | None = None, params: str | None = None, compare: Sequence[str] = (),
+        with_initial: bool = False, out: str | Path | None = None, progress: bool = True, figures_on: bool = True,
+        command: str = "", label: str | None = None) -> list[dict[str, Any]]:
+    """``ctpg validate``: ``source`` is a run directory or a problem (with ``case``, ``config``,
+    ``gains`` or ``params`` as ``ctpg simulate`` takes them); ``compare`` adds controllers
+    (:func:`compared_controller`: run directories or config-and-parameter pairs),
+    ``with_initial`` the source's initial (untrained) policy, all on the same samples. Writes the
+    outputs into ``out`` (default ``RUN_DIR/validation`` or ``./validation``)."""
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:  # before anything is written
+        raise invalid(ValidationError, "validate", "samples", "must be a positive integer", samples)
+    src = Path(source)
+    if src.is_dir() and (src / "config.toml").exists():
+        if gains is not None or params is not None or case is not None:
+            raise ValidationError("validate RUN_DIR takes the run's own policy: --gains, --params and --case are for a PROBLEM")
+        first, cfg = run_controller(src)
+        table = validation_table(config, only=True)
+        default_out = src / "validation"
+    else:
+        cfg = cfgmod.load(source, case, config, ignore=("validation",))
+        first = problem_controller(cfg, source, case=case, config=config, gains=gains, params=params)
+        table = validation_table(config)
+        default_out = Path("validation")
+    if label:
+        first = dataclasses.replace(first, label=label)
+    settings = settings_for(first.problem, cfg.experiment.problem, table)
+    controllers = [first]
+    if with_initial and first.label != "initial":
+        base = first.problem if gains is None else cfgmod.build_problem(cfg)
+        controllers.append(Controller("initial", base, np.asarray(base.p0, float), first.replay.split(" --params ")[0]
+                                      .split(" --gains ")[0]))
+    controllers += [compared_controller(c) for c in compare]
+    labels = [c.label for c in controllers]
+    for i, c in enumerate(controllers):  # distinct labels for the table and the CSV columns
+        if labels.count(c.label) > 1:
+            controllers[i] = dataclasses.replace(c, label=f"{c.label}-{i}")
+    out_dir = Path(out) if out is not None else default_out
+    out_dir.mkdir(parents=True, exist_ok=True)
+    for i, c in enumerate(controllers):  # replayable: a policy without a file gets one
+        if " --params " not in c.replay and " --gains " not in c.replay:
+            path = out_dir / f"params_{_slug(c.label)}.npy"
+            np.save(path, np.asarray(c.p, float))
+            controllers[i] = dataclasses.replace(c, replay=f"{c.replay} --params {path}")
+    show = progress and distributed.is_primary()
+    bars: dict[str, Any] = {}
+
+    def on_chunk(label: str, done: int, total: int) -> None:
+        bar = bars.get(label) or bars.setdefault(label, progress_bar(total, unit="scenario", desc=f"validate {label}".strip(),
+                                                                       enabled=show, leave=False))
+        bar.update(done - bar.n)
+        if done >= total:
+            bar.close()
+
+    result = validate(controllers, settings, samples, seed, on_chunk=on_chunk)
+    if distributed.is_primary():  # in a multi-process run, process 0 alone writes
+        write_validation(result, out_dir, figures_on=figures_on, command=command)
+    return result.summaries

@@ -1,0 +1,473 @@
+"""``ctpg``: the command-line tool around :mod:`ctpg.cli.jobs`.
+
+Commands: ``train``, ``evaluate``, ``simulate`` for any problem (a built-in name or a
+factory, see :mod:`ctpg.runs.config`), ``reproduce`` (a built-in problem's cases), ``plot``,
+``bench``, ``analyse`` (frozen-point margins, :mod:`ctpg.signoff.margins`), ``export`` (the schedule
+as files, :mod:`ctpg.signoff.export`). Run ``ctpg COMMAND --help`` for the options.
+Errors in the input (unknown config key, bad file, bad value) print one line
+naming the problem and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+
+
+def _host_devices() -> None:
+    """One XLA host device per core, so the ensemble is split over the cores (1.6x on 2 cores).
+
+    Read when JAX starts its backend, so this runs before any computation. An
+    ``XLA_FLAGS`` that already names a device count is left alone.
+    """
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_force_host_platform_device_count" not in flags:
+        cores = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else range(os.cpu_count() or 1)
+        n = max(1, len(cores))  # the cores this process may use (cgroups, taskset), not the machine's
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
+
+
+def _config(args: argparse.Namespace) -> Any:
+    from ctpg.runs import config as cfgmod
+
+    cfg = cfgmod.load(args.problem, args.case, args.config, getattr(args, "schedule", None))
+    changes: dict[str, dict[str, Any]] = {}
+    if getattr(args, "seed", None) is not None:
+        changes.setdefault("experiment", {})["seed"] = args.seed
+    if getattr(args, "dtype", None) is not None:
+        changes.setdefault("experiment", {})["dtype"] = args.dtype
+    if getattr(args, "method", None) is not None:
+        changes.setdefault("gradient", {})["method"] = args.method
+    if getattr(args, "adam_iters", None) is not None:
+        changes.setdefault("adam", {})["iterations"] = args.adam_iters
+    if getattr(args, "bfgs_iters", None) is not None:
+        changes.setdefault("bfgs", {})["iterations"] = args.bfgs_iters
+    return cfg.replace(**changes) if changes else cfg
+
+
+def _print_json(obj: Any) -> None:
+    print(json.dumps(obj, indent=2, allow_nan=False))
+
+
+def _run_name(problem: str) -> str:
+    """A folder name for a problem spec: ``missile``, ``plant-make_problem`` for ``path/plant.py:make_problem``."""
+    where, _, fn = problem.rpartition(":")
+    base = Path(where).stem if where.endswith(".py") else where.rsplit(".", 1)[-1]
+    return f"{base}-{fn}" if where else problem
+
+
+#: Exit status of a training run stopped by Ctrl-C (SIGINT) or SIGTERM: 128 + SIGINT, the shell's.
+EXIT_INTERRUPTED = 130
+#: Exit status of a process of a multi-process run whose peers stopped or could not be reached.
+EXIT_LOST_PROCESS = 1
+
+
+def _refuse_resume_flags(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
+    """With ``--resume``: the iteration caps to change; flags that would change the run otherwise are refused."""
+    from ctpg.runs import config as cfgmod
+
+    recorded = cfgmod.from_dict(cfgmod.read_toml(Path(args.out) / "config.toml")) if (Path(args.out) / "config.toml").exists() else None
+    contradict = []
+    if recorded is not None:
+        spec = cfgmod.case_dict(args.problem)["experiment"]["problem"] if args.problem not in cfgmod.BUILTIN else args.problem
+        if spec != recorded.experiment.problem:
+            contradict.append(f"PROBLEM {args.problem} (the run is of {recorded.experiment.problem})")
+        given = {"--case": (args.case, recorded.experiment.case), "--seed": (args.seed, recorded.experiment.seed),
+                 "--dtype": (args.dtype, recorded.experiment.dtype), "--method": (args.method, recorded.gradient.method),
+                 "--schedule": (args.schedule, recorded.experiment.schedule)}
+        contradict += [f"{flag} {new} (the run has {old!r})" for flag, (new, old) in given.items() if new is not None and new != old]
+    if args.config is not None:
+        contradict.append(f"--config {args.config} (a resumed run keeps its own config.toml)")
+    if contradict:
+        raise ValueError("--resume continues the run as recorded in its config.toml; refused: " + "; ".join(contradict)
+                         + ". Only --adam-iters and --bfgs-iters may change (e.g. --resume --bfgs-iters 1500 extends a finished run)")
+    changes: dict[str, dict[str, Any]] = {}
+    if args.adam_iters is not None:
+        changes["adam"] = {"iterations": args.adam_iters}
+    if args.bfgs_iters is not None:
+        changes["bfgs"] = {"iterations": args.bfgs_iters}
+    return changes
+
+
+def _sigterm_as_interrupt() -> None:
+    """SIGTERM (what a cluster scheduler sends) stops training as Ctrl-C does: checkpoint and exit."""
+    import signal
+
+    def handler(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, handler)
+    # Ctrl-C too, even where the process was started with SIGINT ignored (a shell's background job)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from ctpg.cli import jobs as experiment
+
+    changes: dict[str, dict[str, Any]] = {}
+    if args.stop_after is not None and args.stop_after < 1:
+        raise ValueError(f"--stop-after must be >= 1 (iterations in total, the initial point included), got {args.stop_after}")
+    if args.resume:
+        if args.out is None:
+            raise ValueError("--resume needs --out RUN_DIR (the run to continue)")
+        changes = _refuse_resume_flags(args)
+        cfg = None
+        out = Path(args.out)
+    else:
+        cfg = _config(args)
+        case = f"-{cfg.experiment.case}" if cfg.experiment.case else ""
+        if args.schedule is not None:
+            case += f"-{cfg.experiment.schedule}"
+        out = Path(args.out) if args.out else Path("runs") / f"{_run_name(args.problem)}{case}-{time.strftime('%Y%m%d-%H%M%S')}"
+    _sigterm_as_interrupt()
+    summ = experiment.train(cfg, out, resume=args.resume, resume_changes=changes, stop_after=args.stop_after,
+                            progress=not args.no_progress, figures=not args.no_figures)
+    if "final_J" not in summ:  # another process than 0 of a multi-process run: process 0 reports
+        return EXIT_INTERRUPTED if summ["interrupted"] else 0
+    print(f"run directory: {out}")
+    print(f"final J = {summ['final_J']:.6f}, best J = {summ['best_J']:.6f}, {summ['iterations']} iterations, "
+          f"{summ['total_wall_s']:.1f} s (+{summ['compile_s']:.1f} s compile), {summ['per_iteration_s']:.3f} s/it, "
+          f"{summ['iterations_with_failures']} iterations with failed scenarios, {summ['function_evaluations']} evaluations")
+    if "target_J" in summ:
+        hit = summ["evaluations_to_target"]
+        print(f"target J = {summ['target_J']:.6f}: " + (f"reached after {hit} evaluations, {summ['time_to_target_s']:.1f} s"
+                                                        if hit is not None else "not reached"))
+    if summ["interrupted"]:
+        print(f"stopped at iteration {summ['stopped_at_iteration']}; resume with: "
+              f"ctpg train {args.problem} --resume --out {out}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from ctpg.cli import jobs as experiment
+
+    res = experiment.evaluate(_config(args), params=args.params, init=args.init, repeats=args.repeats)
+    if args.json:
+        res = {k: v for k, v in res.items() if k != "grad" or args.grad}
+        _print_json(res)
+    else:
+        print(f"J = {res['J']:.9g}  |grad| = {res['grad_norm']:.6g}  method = {res['method']}  "
+              f"params = {res['n_params']}  failed = {res['n_failed']}/{res['n_scenarios']}  "
+              f"({res['wall_s']:.3f} s, compile {res['compile_s']:.1f} s)")
+    return 0
+
+
+def _numbers(text: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--gains must be numbers separated by commas, e.g. 1.2,0.05,0.6; got {text!r}") from None
+    return vals
+
+
+def _assignments(flag: str) -> Any:
+    def parse(text: str) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for item in filter(None, text.split(",")):
+            name, eq, value = item.partition("=")
+            try:
+                if not (eq and name.strip()):
+                    raise ValueError
+                out[name.strip()] = float(value)
+            except ValueError:
+                raise argparse.ArgumentTypeError(f"{flag} takes name=value pairs separated by commas, got {text!r}") from None
+        if not out:
+            raise argparse.ArgumentTypeError(f"{flag} takes name=value pairs separated by commas, got {text!r}")
+        return out
+
+    return parse
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from ctpg.cli import jobs as experiment
+
+    res = experiment.simulate_job(_config(args), gains=args.gains, params=args.params, scenario=args.scenario,
+                                  plant_params=args.plant_params, csv_path=args.csv, plot_path=args.plot)
+    if args.json:
+        _print_json(res)
+    else:
+        for s in res["per_scenario"]:
+            point = " ".join(f"{k}={v:g}" for k, v in s.items()
+                             if k not in ("cost", "failed", "status", "status_code", "t_end", "final_state"))
+            final = " ".join(f"{k}={v:.6g}" if v is not None else f"{k}=null" for k, v in s["final_state"].items())
+            print(f"{point}: cost={s['cost']} status={s['status']} t_end={s['t_end']} final {final}")
+    return 0
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from ctpg.cli import jobs
+
+    command = "ctpg " + " ".join(args.argv)
+    res = jobs.validate_job(args.source, samples=args.samples, seed=args.seed, case=args.case, config=args.config,
+                         gains=args.gains, params=args.params, compare=args.compare or (), with_initial=args.with_initial,
+                         out=args.out, progress=not args.no_progress, figures_on=not args.no_figures, command=command,
+                         label=args.label)
+    keys = ("n", "seed", "failure_rate", "failure_ci", "metrics", "worst")
+    brief = [{k: s[k] for k in keys} for s in res]
+    if args.json:
+        _print_json({**brief[0], **({"compare": [{"label": s["label"], **b} for s, b in zip(res[1:], brief[1:])]} if len(res) > 1 else {})})
+    else:
+        for s in res:
+            lo, hi = s["failure_ci"]
+            cost = s["metrics"]["cost"]
+            print(f"{s['label']}: {s['n']} scenarios, failure rate {100 * s['failure_rate']:.2f} % "
+                  f"(95 % CI {100 * lo:.2f}-{100 * hi:.2f} %), cost p50 {cost['p50']:.4g} p99 {cost['p99']:.4g}")
+            if s["worst"]:
+                print(f"  worst: {s['worst'][0]['replay']}")
+    return 0
+
+
+def cmd_reproduce(args: argparse.Namespace) -> int:
+    from ctpg.cli import jobs as experiment
+
+    overrides: dict[str, dict[str, Any]] = {}
+    if args.adam_iters is not None:
+        overrides["adam"] = {"iterations": args.adam_iters}
+    if args.bfgs_iters is not None:
+        overrides["bfgs"] = {"iterations": args.bfgs_iters}
+    table = experiment.reproduce(Path(args.out or f"runs/reproduce-{args.problem}"), problem=args.problem,
+                                 cases=tuple(args.cases) if args.cases else None, overrides=overrides or None,
+                                 progress=not args.no_progress, resume=args.resume, config_file=args.config)
+    print(table.read_text())
+    return 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from ctpg.cli import jobs as experiment
+
+    for p in experiment.plot_run(Path(args.run_dir)):
+        print(p)
+    return 0
+
+
+def cmd_analyse(args: argparse.Namespace) -> int:
+    from ctpg.cli import jobs
+    from ctpg.runs import config as cfgmod
+
+    grid = cfgmod.read_grid(args.grid) if args.grid else None
+    res = jobs.analyse_run(args.run_dir, out=args.out, compare=args.compare or (), grid=grid, progress=not args.json)
+    if args.json:
+        _print_json({"points": [{k: v for k, v in p.items() if k != "poles"} for p in res["points"]], "worst": res["worst"],
+                     "cases": {name: {"worst": c["worst"], "worst_in_envelope": c["worst_in_envelope"]}
+                               for name, c in res["cases"].items()},
+                     "files": res["files"]})
+    else:
+        print(Path(res["files"][1]).read_text())
+        print("\n".join(res["files"]))
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from ctpg.cli import jobs
+
+    for path in jobs.export_run(args.run_dir, out=args.out, grid=args.grid):
+        print(path)
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from ctpg.cli import bench
+
+    return bench.main(args)
+
+
+def _builtin_help(what: str) -> str:
+    """``"missile: base, unscaled, ...; wing_rock: ..."``: the built-in problems' cases or
+    schedules (``what``), from :data:`ctpg.runs.config.BUILTIN`, the first of each the default."""
+    from ctpg.runs.config import BUILTIN
+
+    return "; ".join(f"{name}: {', '.join(getattr(b, what))}" for name, b in BUILTIN.items() if getattr(b, what))
+
+
+def _common(p: argparse.ArgumentParser, method: bool = True) -> None:
+    from ctpg.runs.config import BUILTIN, METHOD_NAMES
+
+    p.add_argument("problem", metavar="PROBLEM",
+                   help=f"the problem: a built-in name ({', '.join(BUILTIN)}), package.module:factory, or "
+                   "path/to/file.py:factory (a function taking the config's [problem] table as keyword arguments "
+                   "and returning a ctpg.Problem)")
+    p.add_argument("--case", help=f"a built-in problem's preset ({_builtin_help('cases')}; default: the first)")
+    p.add_argument("--config", metavar="FILE", help="TOML file merged over the problem's (case's) config")
+    p.add_argument("--seed", type=int, help="policy initialisation seed (default: config, 0)")
+    p.add_argument("--dtype", choices=["float64", "float32"], help="floating-point precision (default: float64)")
+    if method:
+        p.add_argument("--method", choices=list(METHOD_NAMES), help="gradient method (default: config; interpolating)")
+
+
+def parser() -> argparse.ArgumentParser:
+    from ctpg.solve import distributed
+
+    ap = argparse.ArgumentParser(
+        prog="ctpg", description="Structured controller tuning with continuous-time policy gradients (Cho & Shin 2022)."
+    )
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("train", help="train the policy (Adam, then BFGS) and write a run directory")
+    _common(p)
+    p.add_argument("--out", metavar="DIR", help="run directory (default: runs/PROBLEM-CASE-TIMESTAMP)")
+    p.add_argument("--adam-iters", type=int, metavar="N", help="Adam iterations (default: config)")
+    p.add_argument("--bfgs-iters", type=int, metavar="N", help="BFGS iterations at most (default: config)")
+    p.add_argument("--schedule", help=f"a built-in problem's shipped optimiser schedule ({_builtin_help('schedules')}; "
+                   "default: the first, the paper's Table 2; fast: the paper's J in fewer evaluations, see docs/benchmarks.md)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --out with its own config; only --adam-iters/--bfgs-iters may change (extend a finished run)")
+    p.add_argument("--stop-after", type=int, metavar="N", help="stop cleanly after N iterations (continue later with --resume)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures at the end (draw them later with ctpg plot RUN_DIR)")
+    distributed.add_options(p)
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="cost and gradient at one parameter vector")
+    _common(p)
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--params", metavar="FILE", help=".npy/.json parameters or a run directory (its best parameters)")
+    g.add_argument("--init", choices=["policy", "glorot", "zeros"],
+                   help="initial parameters instead: the policy's own (default; glorot for the missile) or all zeros")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--grad", action="store_true", help="with --json: include the gradient vector")
+    p.add_argument("--repeats", type=int, default=1, metavar="N", help="time N evaluations, report the median (default 1)")
+    distributed.add_options(p)
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("simulate", help="closed-loop simulation with constant gains or a trained policy")
+    _common(p, method=False)
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--gains", type=_numbers, metavar="K1,K2,...", help="constant gains, one per gain of the structure "
+                   "(missile: K_A,K_I,K_R); a value starting with '-' is fine (--gains -1,0,0)")
+    g.add_argument("--params", metavar="FILE", help=".npy/.json parameters or a run directory")
+    p.add_argument("--scenario", type=_assignments("--scenario"), metavar="NAME=VALUE,...",
+                   help="only the scenarios with these labels (missile: h0, V0, az_cmd); all labels: a point off the grid too")
+    p.add_argument("--plant-params", type=_assignments("--plant-params"), metavar="NAME=VALUE,...",
+                   help="plant parameters in every scenario (missile: ca_scale, cn_scale, cm_scale, wa_scale, za_scale; others nominal)")
+    p.add_argument("--csv", metavar="FILE", help="write the time histories as CSV")
+    p.add_argument("--plot", metavar="FILE", help="write a PNG (a folder of figures for several scenarios)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("validate", help="Monte-Carlo validation off the training grid and under model uncertainty")
+    p.add_argument("source", metavar="RUN_DIR|PROBLEM", help="a run directory, or a problem (with --gains/--params; "
+                   "neither: its initial, untrained policy)")
+    p.add_argument("--samples", type=int, required=True, metavar="N", help="number of sampled scenarios")
+    p.add_argument("--seed", type=int, default=0, help="sampling seed (same seed, same scenarios; default 0)")
+    p.add_argument("--case", help="a built-in problem's preset (PROBLEM only)")
+    p.add_argument("--config", metavar="FILE", help="TOML: a [validation] table (ranges, peaks, ...) and, for a PROBLEM, "
+                   "the problem's config as other commands take it")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--gains", type=_numbers, metavar="K1,K2,...", help="constant gains (PROBLEM only)")
+    g.add_argument("--params", metavar="FILE", help=".npy/.json parameters or a run directory (PROBLEM only)")
+    p.add_argument("--compare", nargs="+", metavar="[LABEL=]RUN_DIR", help="more controllers on the same samples: run "
+                   "directories, or CONFIG.toml,PARAMS pairs "
+                   "(e.g. constant=docs/results/config_constant.toml,docs/results/params_best_constant.npy)")
+    p.add_argument("--label", help="the name of the controller in the report (default: the run or parameter file's name)")
+    p.add_argument("--with-initial", action="store_true", help="also validate the initial (untrained) policy")
+    p.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/validation or ./validation)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    distributed.add_options(p)
+    p.set_defaults(func=cmd_validate)
+
+    p = sub.add_parser("reproduce", help="train every case of a built-in problem (the paper's three) and write table.md")
+    p.add_argument("problem", nargs="?", default="missile", metavar="PROBLEM", help="a built-in problem (default: missile)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default runs/reproduce-PROBLEM)")
+    p.add_argument("--cases", nargs="+", help="the cases to run (default: the paper's three for the missile; all for others)")
+    p.add_argument("--config", metavar="FILE", help="TOML file merged over every case's config (e.g. a smaller grid)")
+    p.add_argument("--adam-iters", type=int, metavar="N", help="override Adam iterations (default: paper, 1000)")
+    p.add_argument("--bfgs-iters", type=int, metavar="N", help="override BFGS iterations (default: paper, 1000)")
+    p.add_argument("--resume", action="store_true", help="continue interrupted cases")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser("plot", help="regenerate a run directory's figures")
+    p.add_argument("run_dir", metavar="RUN_DIR")
+    p.set_defaults(func=cmd_plot)
+
+    p = sub.add_parser("analyse", help="frozen-point margins and closed-loop poles of a trained schedule at the problem's operating points")
+    p.add_argument("run_dir", metavar="RUN_DIR")
+    p.add_argument("--json", action="store_true", help="print the points and the worst cases as one JSON object")
+    p.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/analysis)")
+    p.add_argument("--grid", metavar="FILE", help="JSON or TOML file replacing axes of the problem's operating-point grid "
+                   "(missile: h, mach, alpha_deg; wing_rock: phi_ref_deg, scale, t_over_T)")
+    p.add_argument("--compare", nargs="+", metavar="RUN_DIR", help="other runs of the problem to analyse beside it (the constant case)")
+    p.set_defaults(func=cmd_analyse)
+
+    p = sub.add_parser("export", help="write the trained schedule out: schedule.json, a NumPy schedule.py, gain tables, export.md")
+    p.add_argument("run_dir", metavar="RUN_DIR")
+    p.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/export)")
+    p.add_argument("--grid", metavar="FILE", help="JSON or TOML file with the table's axes: {input name: [increasing values]}")
+    p.set_defaults(func=cmd_export)
+
+    p = sub.add_parser("bench", help="time every gradient method on the paper's ensemble")
+    p.add_argument("--problem", choices=["missile"], default="missile")
+    p.add_argument("--repeats", type=int, default=5, metavar="N")
+    p.add_argument("--json", metavar="FILE", help="write the results as JSON")
+    p.add_argument("--scenarios", type=int, metavar="N", help="use only the first N scenarios (quick check)")
+    p.add_argument("--methods", type=lambda v: [m for m in v.split(",") if m], metavar="NAME,...",
+                   help="time only these methods (default: all, and interpolating-adaptive)")
+    p.set_defaults(func=cmd_bench)
+    return ap
+
+
+def _joined_values(argv: list[str]) -> list[str]:
+    """``--gains -1,0,0`` as ``--gains=-1,0,0`` (argparse would read ``-1,0,0`` as an option)."""
+    out: list[str] = []
+    it = iter(argv)
+    for a in it:
+        if a in ("--gains", "--scenario", "--plant-params"):
+            nxt = next(it, None)
+            if nxt is None:
+                out.append(a)
+            elif nxt.startswith("-") and len(nxt) > 1 and (nxt[1].isdigit() or nxt[1] == "."):
+                out.append(f"{a}={nxt}")
+            else:
+                out += [a, nxt]
+        else:
+            out.append(a)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    from ctpg.model.policies import PolicyError
+    from ctpg.model.problem import ProblemError
+    from ctpg.runs.config import ConfigError
+    from ctpg.runs.recorder import RunError
+    from ctpg.runs.rundir import RunLockedError
+    from ctpg.signoff.montecarlo import ValidationError
+    from ctpg.solve import distributed
+    from ctpg.solve.ensemble import ParameterError
+    from ctpg.solve.linearise import AnalysisError
+
+    args = parser().parse_args(_joined_values(sys.argv[1:] if argv is None else argv))
+    args.argv = list(sys.argv[1:] if argv is None else argv)
+    _host_devices()
+    who = args.command
+    try:
+        if hasattr(args, "coordinator") and distributed.initialize(distributed.from_args(args)):  # before any JAX computation
+            distributed.route_output()
+            who = f"{args.command} (process {distributed.process_index()} of {distributed.process_count()})"
+        return int(args.func(args) or 0)
+    except (AnalysisError, ConfigError, ParameterError, PolicyError, ProblemError, RunError, RunLockedError, ValidationError,
+            FileNotFoundError, FileExistsError, ValueError) as exc:
+        print(f"ctpg {who}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"ctpg {who}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as exc:
+        lost = distributed.failure(exc)
+        if lost is None:
+            raise
+        print(f"ctpg {who}: error: {lost}", file=sys.stderr)
+        return EXIT_LOST_PROCESS
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,118 @@
+"""The driver of Algorithm 2: :func:`minimise` runs a list of phases (:mod:`ctpg.optimise.phases`) on
+an ``evaluate(p) -> Evaluation`` function, records every iterate and keeps the whole optimiser
+state explicit and picklable (:class:`ctpg.optimise.records.TrainState`), so a run can be stopped at
+any iteration boundary and resumed with an identical history. No I/O: progress, checkpoints and
+files are callbacks (:class:`ctpg.runs.recorder.RunRecorder`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from ctpg.optimise.phases import AbstractPhase
+from ctpg.optimise.records import Callback, Driver, Evaluation, StopReason, TrainResult, TrainState
+from ctpg.solve.ensemble import Ensemble
+
+
+def ensemble_evaluator(ensemble: Ensemble) -> Callable[[np.ndarray], Evaluation]:
+    """``evaluate(p, subset=None)`` for :func:`minimise` from a jitted :class:`ctpg.solve.ensemble.Ensemble`;
+    ``subset`` (scenario indices) evaluates a minibatch. ``evaluate.n_scenarios`` is the ensemble size."""
+
+    def evaluate(p: np.ndarray, subset: np.ndarray | None = None) -> Evaluation:
+        res = ensemble(p) if subset is None else ensemble.subset(p, subset)
+        ps = res.per_scenario
+        return Evaluation(
+            J=float(res.J),
+            grad=np.asarray(res.grad, dtype=float),
+            n_failed=res.n_failed,
+            fwd_steps=int(np.sum(ps.fwd_accepted) + np.sum(ps.fwd_rejected)),
+            bwd_steps=int(np.sum(ps.bwd_accepted) + np.sum(ps.bwd_rejected)),
+            batch=subset is not None,
+        )
+
+    evaluate.n_scenarios = len(ensemble.problem.scenarios)  # type: ignore[attr-defined]
+    return evaluate
+
+
+def minimise(
+    evaluate: Callable[[np.ndarray], Evaluation],
+    p0: np.ndarray | None,
+    phases: Sequence[AbstractPhase],
+    *,
+    callback: Callback | None = None,
+    state: TrainState | None = None,
+    target_J: float | None = None,
+) -> TrainResult:
+    """Run the phases from ``p0`` (or continue ``state``) and return the result.
+
+    Iteration 0 records ``p0`` itself. ``callback(record, state)`` sees every
+    committed iterate; returning True stops the run. Ctrl-C (``KeyboardInterrupt``)
+    stops cleanly at the last committed iterate with ``interrupted=True``.
+
+    ``target_J`` is a stopping rule: the run ends (finished, stop reason
+    ``StopReason.TARGET_REACHED`` of the phase) at the first iterate with ``J <= target_J`` and no
+    failed scenario.
+
+    A finished ``state`` whose last phase ended at its iteration cap continues that phase
+    when ``phases`` gives it more iterations (the history is then the one an uninterrupted
+    run with the larger cap would have had).
+    """
+    for ph in phases:
+        if not isinstance(ph, AbstractPhase):
+            raise TypeError(f"unknown optimiser phase {ph!r}: not a ctpg.optimise.phases.AbstractPhase")
+    names = tuple(ph.name for ph in phases)
+    if state is None:
+        if p0 is None:
+            raise ValueError("minimise needs p0 or a state to resume")
+        state = TrainState(p=np.asarray(p0, dtype=float), phase_names=names)
+    elif state.phase_names is not None and state.phase_names != names:
+        raise ValueError(f"the run was started with the phases {list(state.phase_names)}, not {list(names)}; "
+                         "resume it with the same phases (their iteration caps may change)")
+    capped = state.capped
+    if state.done and capped is not None and capped[0] == len(phases) - 1 and phases[-1].iterations > capped[1]:
+        state.phase_index, state.phase_iteration, state.phase_state = capped
+        state.done, state.capped = False, None
+        state.stops.pop()  # its iteration cap
+    if target_J is not None and not np.isfinite(target_J):
+        raise ValueError(f"target_J: must be a finite number or None, got {target_J!r}")
+    drv = Driver(evaluate, state, callback, target_J)
+    interrupted = False
+    try:
+        stopped = state.ev is None and drv.record("init", state.p, drv.evaluate(state.p))
+        if drv.reached:
+            state.stops.append(("init", StopReason.TARGET_REACHED))
+            state.done = True
+        while not stopped and not state.done:
+            if state.phase_index >= len(phases):
+                state.done = True
+                break
+            ph = phases[state.phase_index]
+            reason = ph.run(drv)
+            if not isinstance(reason, StopReason):
+                raise TypeError(f"the phase {ph.name!r} returned {reason!r}, not a ctpg.optimise.records.StopReason")
+            if reason is StopReason.STOPPED_BY_CALLBACK and drv.reached:
+                state.stops.append((ph.name, StopReason.TARGET_REACHED))
+                state.done, state.capped = True, None
+                break
+            if reason is StopReason.STOPPED_BY_CALLBACK:
+                break  # stays inside this phase: a resume continues it
+            state.stops.append((ph.name, reason))
+            capped = reason is StopReason.ITERATION_CAP
+            state.capped = (state.phase_index, state.phase_iteration, state.phase_state) if capped else None
+            state.phase_index += 1
+            state.phase_iteration, state.phase_state = 0, None
+    except KeyboardInterrupt:
+        interrupted = True
+    best_p = state.best_p if state.best_p is not None else state.p
+    return TrainResult(
+        p_final=state.p,
+        p_best=best_p,
+        J_final=state.ev.J if state.ev is not None else float("nan"),
+        J_best=state.best_J,
+        history=list(state.history),
+        stops=list(state.stops),
+        interrupted=interrupted,
+        state=state,
+    )

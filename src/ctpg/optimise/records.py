@@ -1,0 +1,174 @@
+"""What the optimiser reads and records: an evaluation, a history record, the resumable state,
+the result and the stop reasons (:class:`StopReason`, like diffrax's ``RESULTS``)."""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+
+class StopReason(enum.Enum):
+    """Why a phase (or the run) stopped; the value is the text written to ``summary.json``."""
+
+    ITERATION_CAP = "iteration cap"
+    GRADIENT_TOLERANCE = "gradient tolerance"
+    COST_STAGNATION = "cost stagnation"
+    LINE_SEARCH_FAILED = "line search failed"
+    TARGET_REACHED = "target J reached"
+    STOPPED_BY_CALLBACK = "stopped by callback"
+
+
+@dataclasses.dataclass(frozen=True)
+class Evaluation:
+    """Ensemble cost and gradient at one parameter vector, on the host."""
+
+    J: float
+    grad: np.ndarray
+    n_failed: int = 0
+    fwd_steps: int = 0
+    bwd_steps: int = 0
+    #: True when ``J`` and ``grad`` are the mean over a minibatch of scenarios, not the whole ensemble.
+    batch: bool = False
+
+    @property
+    def grad_norm(self) -> float:
+        return float(np.linalg.norm(self.grad))
+
+
+@dataclasses.dataclass(frozen=True)
+class Record:
+    """One history entry: the iterate reached at ``iteration`` and how it was reached."""
+
+    iteration: int
+    phase: str
+    J: float
+    grad_norm: float
+    n_failed: int
+    wall_s: float
+    iter_s: float
+    evals: int
+    fwd_steps: int
+    bwd_steps: int
+    #: Cost-and-gradient evaluations since the run started, this iteration's (``evals``,
+    #: line-search trials and backtracks included) counted in.
+    evaluations: int = 0
+
+
+@dataclasses.dataclass
+class TrainState:
+    """Everything needed to continue an optimisation exactly (picklable)."""
+
+    p: np.ndarray
+    ev: Evaluation | None = None
+    phase_index: int = 0
+    phase_iteration: int = 0
+    phase_state: dict[str, Any] | None = None
+    iteration: int = 0
+    history: list[Record] = dataclasses.field(default_factory=list)
+    best_p: np.ndarray | None = None
+    best_J: float = float("inf")
+    best_failed: int = 1 << 30
+    elapsed_s: float = 0.0
+    #: ``(phase name, reason)`` of every phase that ended (``"init"`` for a target met at the start).
+    stops: list[tuple[str, StopReason]] = dataclasses.field(default_factory=list)
+    done: bool = False
+    #: ``(phase_index, phase_iteration, phase_state)`` of the last phase that ended at its
+    #: iteration cap, so that a finished run can be extended exactly (more iterations of it).
+    capped: tuple[int, int, Any] | None = None
+    #: The names of the phases the run was started with (a resume must give the same).
+    phase_names: tuple[str, ...] | None = None
+    #: Cost-and-gradient evaluations so far (all phases, trials included).
+    evaluations: int = 0
+
+
+@dataclasses.dataclass
+class TrainResult:
+    """The end of a run: final and best iterate, the history, why each phase stopped."""
+
+    p_final: np.ndarray
+    p_best: np.ndarray
+    J_final: float
+    J_best: float
+    history: list[Record]
+    stops: list[tuple[str, StopReason]]
+    interrupted: bool
+    state: TrainState
+
+    @property
+    def stop_reasons(self) -> list[str]:
+        """The stops as text, ``"phase: reason"`` (as ``summary.json`` writes them)."""
+        return stop_texts(self.stops)
+
+
+def stop_texts(stops: list[tuple[str, StopReason]]) -> list[str]:
+    """``[(phase, reason), ...]`` as ``["phase: reason text", ...]``."""
+    return [f"{name}: {reason.value}" for name, reason in stops]
+
+
+Callback = Callable[[Record, TrainState], bool | None]
+
+
+class Driver:
+    """What a phase works with (:meth:`ctpg.optimise.phases.AbstractPhase.run`): the state, evaluations
+    (counted) and the commit of an iterate (timing, record, best iterate, callback, target)."""
+
+    def __init__(self, evaluate: Callable[[np.ndarray], Evaluation], state: TrainState, callback: Callback | None,
+                 target_J: float | None = None):
+        self._evaluate = evaluate
+        self.state = state
+        self.callback = callback
+        self.target_J = target_J
+        self.reached = False
+        self.evals = 0
+        self._t_start = time.perf_counter() - state.elapsed_s
+        self._t_iter = time.perf_counter()
+        #: the ensemble size, when the evaluator can evaluate minibatches (``evaluate(p, subset)``)
+        self.n_scenarios: int | None = getattr(evaluate, "n_scenarios", None)
+
+    def evaluate(self, p: np.ndarray, subset: np.ndarray | None = None) -> Evaluation:
+        """The evaluation at ``p``: of the whole ensemble, or of the scenarios ``subset``."""
+        self.evals += 1
+        self.state.evaluations += 1
+        p = np.asarray(p, dtype=float)
+        ev = self._evaluate(p) if subset is None else self._evaluate(p, subset)
+        if not np.isfinite(ev.J) or not np.all(np.isfinite(ev.grad)):
+            # The library never returns these; guard user-supplied evaluators.
+            ev = dataclasses.replace(ev, J=float("inf"), grad=np.zeros_like(ev.grad))
+        return ev
+
+    def record(self, phase: str, p: np.ndarray, ev: Evaluation, phase_state: dict[str, Any] | None = None) -> bool:
+        """Commit iterate ``p`` with its phase state; True when the callback asks to stop."""
+        st = self.state
+        if phase_state is not None:
+            st.phase_state = phase_state
+            st.phase_iteration += 1
+        st.p, st.ev = np.array(p, dtype=float), ev
+        now = time.perf_counter()
+        st.elapsed_s = now - self._t_start
+        rec = Record(
+            iteration=st.iteration,
+            phase=phase,
+            J=ev.J,
+            grad_norm=ev.grad_norm,
+            n_failed=ev.n_failed,
+            wall_s=st.elapsed_s,
+            iter_s=now - self._t_iter,
+            evals=self.evals,
+            fwd_steps=ev.fwd_steps,
+            bwd_steps=ev.bwd_steps,
+            evaluations=st.evaluations,
+        )
+        self._t_iter, self.evals = now, 0
+        st.history.append(rec)
+        st.iteration += 1
+        if not ev.batch and (ev.n_failed, ev.J) < (st.best_failed, st.best_J):
+            st.best_p, st.best_J, st.best_failed = st.p.copy(), ev.J, ev.n_failed
+        stop = bool(self.callback(rec, st)) if self.callback is not None else False
+        if self.target_J is not None and not ev.batch and ev.n_failed == 0 and ev.J <= self.target_J:
+            self.reached = True
+        return stop or self.reached

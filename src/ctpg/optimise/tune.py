@@ -1,0 +1,108 @@
+"""Algorithm 2 end to end for any problem, without I/O: build the vmapped ensemble for a gradient
+method, compile it, and run the optimiser phases.
+
+:func:`tune` writes nothing and imports no plotting, progress or file module, as
+``diffrax.diffeqsolve`` and ``optimistix.minimise`` do no I/O. What a caller wants to see or keep
+of a run it passes in as observers (:class:`AbstractObserver`): a progress bar
+(:class:`ctpg.reporting.progress.ConsoleProgress`) or a run directory
+(:class:`ctpg.runs.recorder.RunRecorder`). ``ctpg.tune`` puts these together.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from ctpg.model.problem import Problem
+from ctpg.optimise.driver import ensemble_evaluator, minimise
+from ctpg.optimise.phases import BFGS, AbstractPhase, Adam
+from ctpg.optimise.records import Record, TrainResult, TrainState
+from ctpg.solve.ensemble import Ensemble
+from ctpg.solve.gradients import AbstractGradientMethod, Interpolating
+
+
+class AbstractObserver(abc.ABC):
+    """What :func:`tune` tells an observer, in this order: :meth:`begin` once the ensemble is built
+    (before compilation), :meth:`compiled`, :meth:`iterate` after every committed iterate (True
+    stops the run cleanly), :meth:`end` with the result (also after Ctrl-C, ``result.interrupted``)
+    and :meth:`close`. Observers hear ``begin``/``compiled``/``iterate`` in the order given and
+    ``end``/``close`` in reverse."""
+
+    @abc.abstractmethod
+    def begin(self, problem: Problem, method: AbstractGradientMethod, phases: Sequence[AbstractPhase], ensemble: Ensemble,
+              state: TrainState | None) -> None:
+        """The run is about to compile (``state``: the one it resumes, or None)."""
+
+    @abc.abstractmethod
+    def compiled(self, compile_s: float) -> None:
+        """The ensemble's cost and gradient compiled in ``compile_s`` seconds."""
+
+    @abc.abstractmethod
+    def iterate(self, record: Record, state: TrainState) -> bool:
+        """An iterate was committed; return True to stop the run (it may be resumed)."""
+
+    @abc.abstractmethod
+    def end(self, result: TrainResult, compile_s: float) -> None:
+        """The run stopped (finished, stopped by a callback or interrupted)."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Last call, also when the run raised: release what :meth:`begin` took."""
+
+
+def tune(
+    problem: Problem,
+    *,
+    method: AbstractGradientMethod | None = None,
+    phases: Sequence[AbstractPhase] = (Adam(), BFGS()),
+    callback: Callable[[Record, TrainState], bool | None] | None = None,
+    state: TrainState | None = None,
+    p0: Any = None,
+    target_J: float | None = None,
+    observers: Sequence[AbstractObserver] = (),
+) -> TrainResult:
+    """Tune the policy of ``problem`` (paper, Algorithm 2).
+
+    Arguments:
+        problem: the structured controller optimisation problem.
+        method: the gradient method object (default ``Interpolating()``, Algorithm 1).
+        phases: the optimiser phases in order (default ``(Adam(), BFGS())``, the paper's Table 2
+            settings); a phase with ``iterations = 0`` takes no step.
+        callback: ``callback(record, state)`` after every iterate; True stops the run cleanly.
+        state: a :class:`ctpg.optimise.records.TrainState` to continue (identical history).
+        p0: starting parameters (default ``problem.p0``, the policy's own).
+        target_J: stop at the first iterate with ``J <= target_J`` and no failed scenario.
+        observers: told of the run's progress (:class:`AbstractObserver`).
+
+    Returns:
+        :class:`ctpg.optimise.records.TrainResult` (``interrupted`` after Ctrl-C).
+
+    Raises:
+        ValueError: a resume with other phases than the run's, a non-finite ``target_J``.
+        TypeError: a phase that is not a :class:`ctpg.optimise.phases.AbstractPhase`.
+    """
+    method = Interpolating() if method is None else method
+    phases = list(phases)
+    ensemble = Ensemble(problem, method)
+    for ob in observers:
+        ob.begin(problem, method, phases, ensemble, state)
+    compile_s = ensemble.compile()
+    for ob in observers:
+        ob.compiled(compile_s)
+
+    def on_iterate(rec: Record, st: TrainState) -> bool:
+        stop = [ob.iterate(rec, st) for ob in observers]
+        return any(stop) or (bool(callback(rec, st)) if callback is not None else False)
+
+    start = np.asarray(problem.p0 if p0 is None else p0, dtype=float)
+    try:
+        result = minimise(ensemble_evaluator(ensemble), start, phases, callback=on_iterate, state=state, target_J=target_J)
+        for ob in reversed(observers):  # unwound in reverse, as nested context managers are
+            ob.end(result, compile_s)
+    finally:
+        for ob in reversed(observers):
+            ob.close()
+    return result

@@ -1,0 +1,50 @@
+"""Progress on long work: one builder of progress bars (tqdm) for every command, and the console
+observer of a tuning run (compile messages and a bar with phase, J, gradient norm, s/it, failures)."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from typing import Any
+
+from tqdm import tqdm
+
+from ctpg.optimise.records import Record, TrainResult, TrainState
+from ctpg.optimise.tune import AbstractObserver
+
+
+def bar(total: int, *, initial: int = 0, unit: str = "it", desc: str | None = None, enabled: bool = True,
+        leave: bool = True) -> tqdm:
+    """A progress bar on standard error (disabled: a silent one with the same methods)."""
+    return tqdm(total=total, initial=initial, disable=not enabled, unit=unit, desc=desc, dynamic_ncols=True, file=sys.stderr,
+                leave=leave)
+
+
+class ConsoleProgress(AbstractObserver):
+    """The compile messages through ``log`` and a bar over the run's iterations."""
+
+    def __init__(self, log: Callable[[str], None] = lambda s: print(s, file=sys.stderr), enabled: bool = True):
+        self.log, self.enabled, self._bar = log, enabled, None
+
+    def begin(self, problem: Any, method: Any, phases: Any, ensemble: Any, state: TrainState | None) -> None:
+        self.log(f"compiling {method.name} cost and gradient for {len(problem.scenarios)} scenarios, {problem.n_params} parameters ...")
+        self._total, self._initial = 1 + sum(ph.iterations for ph in phases), 0 if state is None else state.iteration
+
+    def compiled(self, compile_s: float) -> None:
+        self.log(f"compiled in {compile_s:.1f} s")
+        self._bar = bar(self._total, initial=self._initial, enabled=self.enabled)
+
+    def iterate(self, rec: Record, state: TrainState) -> bool:
+        if self._bar is not None:
+            self._bar.set_postfix_str(
+                f"{rec.phase} J={rec.J:.6g} |g|={rec.grad_norm:.3g} {rec.iter_s:.2f}s/it failed={rec.n_failed}", refresh=False)
+            self._bar.update(1)
+        return False
+
+    def end(self, result: TrainResult, compile_s: float) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None

@@ -1,0 +1,148 @@
+"""Monte-Carlo validation written out: ``samples.csv``, ``report.md`` and the figures (metric CDFs,
+cost over the envelope, the worst time histories), from :mod:`ctpg.signoff.montecarlo`'s results."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ctpg.model.scenarios import Scenarios
+from ctpg.reporting import figures as fig
+from ctpg.reporting.files import atomic_write_text
+from ctpg.reporting.text import fmt as _fmt
+from ctpg.signoff.montecarlo import Controller, Results, Validation, ValidationSettings, scenarios_at
+from ctpg.signoff.simulation import simulate as simulate_histories
+from ctpg.solve.results import STATUS_NAMES
+
+#: Resolution of the validation figures (thousands of scatter points: kept small for committing).
+FIGURE_DPI = 90
+
+
+# ----------------------------------------------------------------- outputs
+def write_validation(v: Validation, out: Path, *, figures_on: bool = True, command: str = "", n_histories: int = 5) -> None:
+    """Write ``summary.json``, ``samples.csv``, ``report.md`` and (``figures_on``) ``figures/`` into ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "summary.json", json.dumps(v.to_json(command), indent=2, allow_nan=False) + "\n")
+    write_samples_csv(out / "samples.csv", v.scenarios, v.results)
+    atomic_write_text(out / "report.md", report_markdown(v.summaries, v.settings, command))
+    if figures_on:
+        worst = [(c, np.lexsort((np.arange(len(r.cost)), -r.cost))[:n_histories]) for c, r in zip(v.controllers, v.results)]
+        figures(out / "figures", v.scenarios, v.results, v.settings, worst)
+
+
+def write_samples_csv(path: Path, scen: Scenarios, results: Sequence[Results]) -> None:
+    """One row per scenario: its sampled values, then per controller cost, status and metrics."""
+    multi = len(results) > 1
+    pre = lambda r: f"{r.label}." if multi else ""
+    head = ["index", *scen.labels]
+    for r in results:
+        head += [f"{pre(r)}cost", f"{pre(r)}status", *(f"{pre(r)}{m}" for m in r.metrics)]
+    lines = [",".join(head)]
+    for j in range(len(scen)):
+        row = [str(j), *(repr(float(v[j])) for v in scen.labels.values())]
+        for r in results:
+            row += [repr(float(r.cost[j])), STATUS_NAMES[int(r.status[j])].replace(" ", "_"),
+                    *(repr(float(v[j])) for v in r.metrics.values())]
+        lines.append(",".join(row))
+    atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def report_markdown(summaries: Sequence[dict[str, Any]], settings: ValidationSettings, command: str) -> str:
+    """``report.md``: failure rates with intervals, percentiles, worst scenarios, concentration."""
+    s0 = summaries[0]
+    lines = [f"# Monte-Carlo validation: {s0['n']} scenarios, seed {s0['seed']}", "",
+             f"Regenerate: `{command}`", "", "Uncertainty model (uniform):", ""]
+    lines += [f"- `{k}` in [{lo:g}, {hi:g}]" for k, (lo, hi) in settings.bounds.items()]
+    lines += ["", "## Failure rate", "", "| controller | failed | rate | 95 % Wilson interval | by status |",
+              "| --- | --- | --- | --- | --- |"]
+    for s in summaries:
+        k = round(s["failure_rate"] * s["n"])
+        st = ", ".join(f"{a}: {b}" for a, b in s["failures_by_status"].items() if a != "ok") or "none"
+        lines.append(f"| {s['label']} | {k}/{s['n']} | {100 * s['failure_rate']:.2f} % | "
+                     f"[{100 * s['failure_ci'][0]:.2f} %, {100 * s['failure_ci'][1]:.2f} %] | {st} |")
+    lines += ["", "## Metric percentiles (healthy scenarios; cost over all, failures at the failure cost)", "",
+              "Settling time `-` where some scenario never settles (inf). Times in s, errors in the output's units.", ""]
+    metrics = list(s0["metrics"])
+    lines += ["| metric | controller | p50 | p90 | p99 | max | n |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    for m in metrics:
+        for s in summaries:
+            q = s["metrics"][m]
+            lines.append(f"| {m} | {s['label']} | {_fmt(q['p50'])} | {_fmt(q['p90'])} | {_fmt(q['p99'])} | {_fmt(q['max'])} | {q['n']} |")
+    for s in summaries:
+        lines += ["", f"## Worst {len(s['worst'])} scenarios: {s['label']}", ""]
+        for w in s["worst"]:
+            lines.append(f"- #{w['index']}: cost {w['cost']:.4g}, {w['status']}: `{w['replay']}`")
+        lines += ["", f"Where failures and cost concentrate ({s['label']}): failure rate per fifth of each range; "
+                  "Spearman rank correlation of the variable with the healthy scenarios' cost.", "",
+                  "| variable | failure rate by fifth of the range | worst fifth / overall | Spearman (cost) |",
+                  "| --- | --- | --- | --- |"]
+        conc = sorted(s["concentration"].items(), key=lambda kv: -abs(kv[1]["spearman_cost"] or 0))
+        for name, c in conc:
+            rates = ", ".join("-" if r is None else f"{100 * r:.1f} %" for r in c["failure_rate_by_bin"])
+            lines.append(f"| {name} | {rates} | {_fmt(c['max_bin_over_overall'])} | {_fmt(c['spearman_cost'])} |")
+    return "\n".join(lines) + "\n"
+
+
+def figures(out: Path, scen: Scenarios, results: Sequence[Results], settings: ValidationSettings,
+            worst: Sequence[tuple[Controller, np.ndarray]]) -> list[Path]:
+    """Metric CDFs, cost over the envelope (failures marked) and the worst time histories."""
+    out.mkdir(parents=True, exist_ok=True)
+    paths: list[Path] = []
+    names = ["cost", *results[0].metrics]
+    ncols = 3
+    nrows = -(-len(names) // ncols)
+    f = fig.new_figure((4.2 * ncols, 3.2 * nrows))
+    axes = f.subplots(nrows, ncols, squeeze=False)
+    for ax, m in zip(axes.flat, names):
+        for r in results:
+            v = r.cost if m == "cost" else r.metrics[m]
+            v = np.sort(v[np.isfinite(v)])
+            if v.size:
+                ax.step(v, np.arange(1, v.size + 1) / len(r.cost), where="post", label=r.label)
+        ax.set_xlabel(m)
+        ax.set_ylabel("fraction of scenarios")
+        if m == "cost":
+            ax.set_xscale("log")
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(names):]:
+        ax.set_visible(False)
+    axes.flat[0].legend(fontsize=8)
+    f.suptitle(f"Metric CDFs over {len(scen)} sampled scenarios (failures excluded from the metrics)")
+    paths.append(fig.save(f, out / "metric_cdfs.png", dpi=FIGURE_DPI))
+
+    sampled = list(scen.labels)
+    pairs = settings.envelope or ([sampled[:2]] if len(sampled) >= 2 else [])
+    for r in results:
+        if not pairs:
+            break
+        f = fig.new_figure((5.2 * len(pairs), 4.2))
+        axes = f.subplots(1, len(pairs), squeeze=False)
+        ok = ~r.failed
+        for ax, (a, b) in zip(axes.flat, pairs):
+            sc = ax.scatter(scen.labels[a][ok], scen.labels[b][ok], c=np.log10(np.maximum(r.cost[ok], 1e-12)), s=6, cmap="viridis")
+            ax.scatter(scen.labels[a][~ok], scen.labels[b][~ok], marker="x", color="red", s=18, label=f"failed ({int(np.sum(~ok))})")
+            ax.set_xlabel(a)
+            ax.set_ylabel(b)
+            ax.legend(fontsize=8, loc="upper right")
+            f.colorbar(sc, ax=ax, label="log10 cost")
+        f.suptitle(f"Cost over the envelope: {r.label}")
+        paths.append(fig.save(f, out / f"envelope_{_slug(r.label)}.png", dpi=FIGURE_DPI))
+
+    for ctrl, idx in worst:
+        if len(idx) == 0:
+            continue
+        prob = ctrl.problem.with_(scenarios=scenarios_at(ctrl.problem, {k: v[idx] for k, v in scen.labels.items()}))
+        traj = simulate_histories(prob, ctrl.p)
+        paths += fig.time_histories(traj, prob.names, prob.scenarios.labels, out, prefix=f"worst_{_slug(ctrl.label)}_", dpi=FIGURE_DPI)
+    return paths
+
+
+def _slug(s: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in s) or "controller"
+
+

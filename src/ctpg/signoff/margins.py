@@ -1,0 +1,283 @@
+"""Frozen-point margins and closed-loop poles over a set of operating points, for any problem.
+
+:func:`analyse` linearises all points at once (:func:`ctpg.solve.linearise.linearise_many`, a
+``jax.vmap`` of the Jacobians) and judges each frozen loop by its closed-loop poles
+(:func:`pole_summary`) and its classical margins (:func:`margins`, python-control);
+:func:`analyse_cases` does it for several policies and finds the worst points, inside the
+training envelope (:class:`Envelope`) and over all points. Figures, CSV and the report are
+:mod:`ctpg.reporting.analysis`.
+
+Reference: python-control, ``control.stability_margins`` (gain, phase and stability
+margins from the loop's frequency response); delay margin ``dm = PM / w_c`` at each gain
+crossover (the smallest), e.g. Skogestad & Postlethwaite, *Multivariable Feedback Control*
+(2005), Section 2.4.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import control
+import numpy as np
+
+from ctpg.model._validation import invalid, require
+from ctpg.signoff.operating_points import OperatingPoints
+from ctpg.solve.linearise import AnalysisError, linearise_many
+
+#: The keys of :func:`margins` (None where the margin is infinite or undefined).
+MARGIN_KEYS = ("gm_db", "pm_deg", "dm_s", "sm", "wc_rad_s", "w180_rad_s")
+
+
+def _finite(v: float) -> float | None:
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def margins(L: Any) -> dict[str, float | None]:
+    """Classical margins of the SISO loop ``L`` (closed loop ``1/(1 + L)``), by ``control.stability_margins``.
+
+    Returns ``gm_db`` (gain margin, dB; the crossover whose margin is closest to 0 dB, as
+    python-control picks it), ``pm_deg`` (phase margin at the gain crossover with the smallest
+    ``|PM|``), ``dm_s`` (delay margin: the smallest ``(PM_i mod 360 deg) / w_i`` over gain crossovers,
+    the pure delay that takes the Nyquist curve through -1; 0 when the closed loop is unstable), ``sm`` (stability
+    margin: least distance of the Nyquist
+    curve to -1), ``wc_rad_s`` and ``w180_rad_s`` (the crossover frequencies of ``pm_deg``
+    and ``gm_db``). A margin that is infinite (no crossover) is ``None``, as is its frequency.
+    Raises :class:`AnalysisError` for a loop that is not SISO.
+    """
+    if not isinstance(L, control.LTI):
+        raise invalid(AnalysisError, "margins", "L", "must be a python-control LTI system", type(L).__name__)
+    require(L.ninputs == 1 and L.noutputs == 1, AnalysisError, "margins", "L", "must be SISO (one loop)", (L.noutputs, L.ninputs))
+    with np.errstate(all="ignore"):
+        gm, pm, sm, w180, wc, _ = control.stability_margins(L, returnall=True)
+    gm, pm, w180, wc = (np.atleast_1d(np.asarray(v, float)) for v in (gm, pm, w180, wc))
+    out: dict[str, float | None] = dict.fromkeys(MARGIN_KEYS)
+    finite_gm = np.isfinite(gm) & (gm > 0)
+    if finite_gm.any():
+        i = int(np.argmin(np.where(finite_gm, np.abs(np.log(np.where(finite_gm, gm, 1.0))), np.inf)))
+        out["gm_db"], out["w180_rad_s"] = 20.0 * math.log10(gm[i]), float(w180[i])
+    if pm.size:
+        i = int(np.argmin(np.abs(pm)))
+        out["pm_deg"], out["wc_rad_s"] = float(pm[i]), float(wc[i])
+        stable = bool(np.all(np.real(control.feedback(L, 1).poles()) < 0))
+        lag = np.deg2rad(np.remainder(pm, 360.0))  # the phase lag that takes L(j w_c) to -1
+        dm = np.where(wc > 0, lag / np.where(wc > 0, wc, 1.0), np.inf)
+        out["dm_s"] = _finite(max(0.0, float(np.min(dm)))) if stable else 0.0
+    sm = np.atleast_1d(np.asarray(sm, float))
+    out["sm"] = _finite(np.min(sm)) if sm.size else None
+    return out
+
+
+def pole_summary(poles: np.ndarray) -> dict[str, float | None]:
+    """``cl_max_real`` (largest real part, 1/s) and ``zeta_dom``/``wn_dom``: damping ratio and natural
+    frequency of the dominant complex pair (the one with the largest real part; None if all real)."""
+    poles = np.asarray(poles, complex)
+    out: dict[str, float | None] = {"cl_max_real": float(np.max(poles.real)) if poles.size else None, "zeta_dom": None, "wn_dom": None}
+    cx = poles[poles.imag > 1e-9]
+    if cx.size:
+        d = cx[np.argmax(cx.real)]
+        wn = abs(d)
+        out["zeta_dom"], out["wn_dom"] = float(-d.real / wn), float(wn)
+    return out
+
+
+def analyse(problem: Any, p: Any, points: OperatingPoints, *, gains: str = "frozen") -> list[dict[str, Any]]:
+    """Every point of ``points``: its coordinates, gains, trim residual, closed-loop pole summary
+    (:func:`pole_summary`, and the poles) and the :func:`margins` of the loop broken at the plant input
+    ``points.channel``. One row (a dict, JSON-able: infinite margins are None) per point; a point whose trim
+    did not converge keeps its coordinates and residual, with ``K``, margins and poles empty (None)."""
+    ok = np.asarray(points.converged, bool) & np.all(np.isfinite(points.s), axis=1)
+    good = np.nonzero(ok)[0]
+    lins = dict(zip(good, linearise_many(problem, p, points.t[good], points.s[good], points.r[good], points.theta[good],
+                                         gains=gains, hold=points.hold))) if good.size else {}
+    rows = []
+    for i in range(len(points)):
+        row: dict[str, Any] = {k: float(v[i]) for k, v in points.coords.items()}
+        lin = lins.get(i)
+        if lin is None:  # trim failed: reported with its residual, not analysed
+            row.update({"K": None, **dict.fromkeys(MARGIN_KEYS), **pole_summary(np.zeros(0)), "poles": []})
+        else:
+            poles = lin.closed_loop.poles()
+            row["K"] = [float(k) for k in lin.K]
+            row.update(margins(lin.loop_at_input(points.channel)))
+            row.update(pole_summary(poles))
+            row["poles"] = [[float(z.real), float(z.imag)] for z in sorted(poles, key=lambda z: (-z.real, z.imag))]
+        res = float(points.residual[i])
+        row["trim_residual"] = res if math.isfinite(res) else None
+        row["trim_converged"] = bool(points.converged[i])
+        rows.append(row)
+    return rows
+
+
+#: Reference line of the report (shown, not enforced): the usual classical requirement.
+GM_REF_DB, PM_REF_DEG = 6.0, 30.0
+#: The columns of ``margins.csv`` after the point's coordinates.
+CSV_KEYS = ("gm_db", "pm_deg", "dm_s", "sm", "wc_rad_s", "w180_rad_s", "cl_max_real", "zeta_dom", "wn_dom",
+            "trim_residual", "trim_converged", "in_envelope")
+
+
+@dataclasses.dataclass(frozen=True)
+class Envelope:
+    """Where the training simulations went, in the coordinates of an :class:`OperatingPoints` set:
+    the visited points (M, 3) in ``axes`` order ``(x, y, panel)`` of ``points.map_axes``."""
+
+    axes: tuple[str, str, str]
+    visited: np.ndarray
+
+    def _scaled(self, pts: np.ndarray) -> np.ndarray:
+        lo, hi = self.visited.min(0), self.visited.max(0)
+        return (pts - lo) / np.where(hi > lo, hi - lo, 1.0)
+
+    def contains(self, coords: Mapping[str, np.ndarray]) -> np.ndarray:
+        """Whether each point lies in the convex hull of the visited points (scaled to a unit box)."""
+        from scipy.spatial import Delaunay, QhullError
+
+        pts = np.stack([np.asarray(coords[a], float) for a in self.axes], 1)
+        try:
+            tri = Delaunay(self._scaled(self.visited))
+        except QhullError:  # flat (e.g. one altitude): no volume
+            return np.zeros(len(pts), bool)
+        return tri.find_simplex(self._scaled(pts)) >= 0
+
+    def outline(self, panel_value: float, panel_values: np.ndarray) -> np.ndarray | None:
+        """The convex hull (K, 2) of the visited points nearest the panel's value (within half the gap
+        to the neighbouring panels), or None where none are."""
+        from scipy.spatial import ConvexHull, QhullError
+
+        vals = np.sort(np.asarray(panel_values, float))
+        gap = np.min(np.diff(vals)) / 2 if vals.size > 1 else np.inf
+        near = self.visited[np.abs(self.visited[:, 2] - panel_value) <= gap][:, :2]
+        if len(near) < 3:
+            return None
+        try:
+            hull = ConvexHull(near)
+        except QhullError:
+            return None
+        v = near[hull.vertices]
+        return np.vstack([v, v[:1]])
+
+
+def visited_inputs(problem: Any, p: Any, samples: int = 61) -> np.ndarray:
+    """The policy inputs (scheduling variables) of the problem's training scenarios simulated at ``p``, at
+    ``samples`` times of each history, finite ones only: ``(M, n_inputs)``."""
+    from ctpg.signoff.simulation import simulate
+
+    tr = simulate(problem, p, ts=np.linspace(*problem.t_span, samples))
+    inputs = tr.inputs.reshape(-1, tr.inputs.shape[-1])
+    return inputs[np.all(np.isfinite(inputs), axis=1)]
+
+
+def training_envelope(problem: Any, p: Any, points: OperatingPoints) -> Envelope | None:
+    """The training envelope: the policy inputs of the problem's training scenarios simulated at ``p``,
+    mapped to ``points.map_axes`` by ``points.inputs_to_coords`` (None when the points have no maps)."""
+    if points.map_axes is None or points.inputs_to_coords is None:
+        return None
+    inputs = visited_inputs(problem, p)
+    if not len(inputs):
+        return None
+    c = points.inputs_to_coords(inputs)
+    return Envelope(points.map_axes, np.stack([np.asarray(c[a], float) for a in points.map_axes], 1))
+
+
+def _meets(row: Mapping[str, Any]) -> bool:
+    gm, pm = row["gm_db"], row["pm_deg"]
+    stable = row["cl_max_real"] is not None and row["cl_max_real"] < 0
+    return stable and (gm is None or gm >= GM_REF_DB) and (pm is None or pm >= PM_REF_DEG)
+
+
+def worst(rows: Sequence[Mapping[str, Any]], coords: Sequence[str]) -> dict[str, Any]:
+    """The worst point per measure (smallest GM, PM, delay margin among the points with a stable closed loop;
+    largest closed-loop real part among all) with its coordinates, and the share of points meeting GM >= 6 dB,
+    PM >= 30 deg with a stable closed loop."""
+    out: dict[str, Any] = {}
+    stable = [r["cl_max_real"] is not None and r["cl_max_real"] < 0 for r in rows]
+    for key, sign in (("gm_db", 1), ("pm_deg", 1), ("dm_s", 1), ("cl_max_real", -1)):
+        # margins of an unstable frozen loop mean nothing: they are taken over the stable points
+        vals = [(sign * r[key], i) for i, r in enumerate(rows) if r[key] is not None and (stable[i] or key == "cl_max_real")]
+        if vals:
+            i = min(vals)[1]
+            out[key] = {"value": rows[i][key], **{c: rows[i][c] for c in coords}, "K": rows[i]["K"]}
+        else:
+            out[key] = None
+    out["share_meeting_reference"] = float(np.mean([_meets(r) for r in rows])) if rows else None
+    out["n_points"] = len(rows)
+    out["n_unstable"] = int(sum(1 for r in rows if r["cl_max_real"] is not None and r["cl_max_real"] >= 0))
+    out["n_trim_failed"] = int(sum(1 for r in rows if not r["trim_converged"]))
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    """One policy to analyse: a name (``learned``, ``untrained``, a compared run's case), its problem and parameters."""
+
+    name: str
+    problem: Any
+    p: np.ndarray
+    source: str
+
+
+@dataclasses.dataclass(frozen=True)
+class CaseAnalysis:
+    """One case analysed: its operating points, one row per point (:func:`analyse`), the worst points over
+    all and inside the envelope (:func:`worst`) and the time taken."""
+
+    name: str
+    source: str
+    points: OperatingPoints
+    rows: list[dict[str, Any]]
+    worst: dict[str, Any]
+    worst_in_envelope: dict[str, Any]
+    timing_s: dict[str, Any]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"source": self.source, "points": self.rows, "worst": self.worst, "worst_in_envelope": self.worst_in_envelope,
+                "timing_s": self.timing_s}
+
+
+@dataclasses.dataclass(frozen=True)
+class Analysis:
+    """Several cases analysed at their problems' operating points (:func:`analyse_cases`); ``envelope``:
+    where the first case's training simulations went (None when its points have no maps)."""
+
+    cases: list[CaseAnalysis]
+    envelope: Envelope | None
+
+    @property
+    def first(self) -> CaseAnalysis:
+        return self.cases[0]
+
+    def to_json(self) -> dict[str, Any]:
+        """``analysis.json``: ``cases`` by name, and the first case's ``points`` and ``worst``."""
+        return {"cases": {c.name: c.to_json() for c in self.cases}, "points": self.first.rows, "worst": self.first.worst}
+
+
+def analyse_cases(cases: Sequence[Case], operating_points: Callable[[Case], OperatingPoints], *,
+                  on_case: Callable[[CaseAnalysis], None] | None = None) -> Analysis:
+    """Each case's policy at its own operating points (``operating_points(case)``, e.g. its system's trim at
+    its parameters; then :func:`analyse`); the first case's training simulations give the envelope.
+    ``on_case`` is called after each case (progress)."""
+    require(len(cases) > 0, AnalysisError, "analyse_cases", "cases", "needs at least one case", len(cases))
+    envelope: Envelope | None = None
+    done: list[CaseAnalysis] = []
+    for i, case in enumerate(cases):
+        t0 = time.perf_counter()
+        pts = operating_points(case)
+        t1 = time.perf_counter()
+        rows = analyse(case.problem, case.p, pts)
+        t2 = time.perf_counter()
+        if i == 0:
+            envelope = training_envelope(case.problem, case.p, pts)
+        inside = envelope.contains(pts.coords) if envelope is not None else np.zeros(len(pts), bool)
+        for r, ok in zip(rows, inside):
+            r["in_envelope"] = bool(ok)
+        coords = tuple(pts.coords)
+        done.append(CaseAnalysis(case.name, case.source, pts, rows, worst(rows, coords),
+                                 worst([r for r in rows if r["in_envelope"]], coords),
+                                 {"operating_points": t1 - t0, "linearise_and_margins": t2 - t1, "n_points": len(rows)}))
+        if on_case is not None:
+            on_case(done[-1])
+    return Analysis(done, envelope)

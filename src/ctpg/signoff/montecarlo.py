@@ -1,0 +1,471 @@
+"""Monte-Carlo validation of a tuned controller off the training grid and under model uncertainty.
+
+The paper trains and reports on the same grid of scenarios (Section 4). Validation asks how
+the controller behaves *between and beyond* the grid points and when the model is wrong:
+``N`` scenarios are drawn uniformly from an uncertainty model (:class:`ValidationSettings`,
+``ranges``: initial-state entries, references, scenario labels and plant parameters ``theta``
+by name, seeded), simulated in fixed-size chunks through the same vmapped, device-sharded
+forward solve as training (:func:`ctpg.solve.forward.solve_forward`; memory does not grow with
+``N``), and summarised (:func:`validate`; the files are :mod:`ctpg.reporting.validation`):
+
+- per scenario: the cost ``J_j = int L dt + phi`` as training counts it (a failed scenario
+  costs ``problem.failure_cost``, :func:`ctpg.solve.forward.finalise`), the status (ok / left the
+  valid region / solver failure) and step-response metrics of the problem's tracked output
+  (``problem.names.tracking[0]``): overshoot, 10-90 % rise time, 5 % settling time,
+  steady-state error over the last 0.5 s, and the peaks ``max |s(t)|`` of the signals the
+  problem declares (``peaks``);
+- aggregates: failure rate with a Wilson 95 % interval (``scipy.stats.binomtest``),
+  percentiles 50/90/99/max of every metric, the worst scenarios with the ``ctpg simulate``
+  command that replays each, and where failures and high costs concentrate (failure rate
+  per fifth of each sampled range, Spearman rank correlation of each variable with the cost).
+
+Names in ``ranges`` resolve in this order: a scenario label of the problem's training set
+(passed through the set's ``build``, which makes ``x_0`` and ``r``; labels left out are held
+at the median of their training values), a plant parameter, a plant-state name (sets that
+entry of ``x_0``), a reference name (sets that entry of ``r``). Anything else is an error
+naming the known names. A system may ship its default model (:attr:`ctpg.System.validation`, a dict
+like the ``[validation]`` table; the missile's is in :mod:`ctpg.systems.missile`).
+
+Reference: E. B. Wilson, "Probable inference, the law of succession, and statistical
+inference", J. Amer. Statist. Assoc. 22 (1927) 209-212 (the score interval).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ctpg.model._validation import invalid, require, section_from_dict
+from ctpg.model.problem import Problem
+from ctpg.model.scenarios import Scenarios
+from ctpg.signoff.simulation import save_times
+from ctpg.solve.ensemble import _over_devices, split_devices
+from ctpg.solve.forward import OK, final_cost, finalise, solve_forward, status_of
+from ctpg.solve.results import STATUS_NAMES, finite_or_none
+
+Array = jax.Array
+
+#: Response metrics of the tracked output, in this order (then ``peak_<signal>`` per declared peak).
+STEP_METRICS = ("overshoot_pct", "rise_time", "settling_time", "steady_state_error")
+
+
+class ValidationError(ValueError):
+    """A bad uncertainty model or validation request; the message names the offending entry."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ValidationSettings:
+    """The uncertainty model and the metric settings (the ``[validation]`` table).
+
+    ``ranges``: name -> ``[low, high]``, drawn uniformly (see the module docstring for the
+    names); ``peaks``: signal names whose ``max_t |s(t)|`` is reported; ``min_step``: a
+    tracked step smaller than this (in the output's units) gets no overshoot, rise or
+    settling time (they are relative to the step); ``settle_band`` (0.05: 5 %) and
+    ``ss_window`` (s, the steady-state window at the end); ``chunk``: scenarios per compiled
+    batch (memory scales with it, not with the sample count); ``worst``: how many worst
+    scenarios to list; ``envelope``: pairs of sampled names for the cost scatter
+    (default: the first two names).
+    """
+
+    ranges: dict[str, Any] = dataclasses.field(default_factory=dict)
+    peaks: list[str] = dataclasses.field(default_factory=list)
+    min_step: float = 0.0
+    settle_band: float = 0.05
+    ss_window: float = 0.5
+    chunk: int = 250
+    worst: int = 10
+    envelope: list[list[str]] = dataclasses.field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        owner = "validation"
+        for name, rng in self.ranges.items():
+            ok = isinstance(rng, Sequence) and len(rng) == 2 and all(isinstance(v, int | float) and math.isfinite(v) for v in rng)
+            require(ok, ValidationError, f"{owner}.ranges", name, "must be [low, high], two finite numbers", rng)
+            require(rng[0] < rng[1], ValidationError, f"{owner}.ranges", name, "is empty: needs low < high", list(rng))
+        require(self.min_step >= 0, ValidationError, owner, "min_step", "must be >= 0", self.min_step)
+        require(0 < self.settle_band < 1, ValidationError, owner, "settle_band", "must lie in (0, 1)", self.settle_band)
+        require(self.ss_window > 0, ValidationError, owner, "ss_window", "must be > 0", self.ss_window)
+        require(self.chunk >= 1, ValidationError, owner, "chunk", "must be >= 1", self.chunk)
+        require(self.worst >= 0, ValidationError, owner, "worst", "must be >= 0", self.worst)
+        for pair in self.envelope:
+            require(len(pair) == 2 and all(p in self.ranges for p in pair), ValidationError, owner, "envelope",
+                    "each entry must be two names of validation.ranges", pair)
+
+    @property
+    def bounds(self) -> dict[str, tuple[float, float]]:
+        return {k: (float(v[0]), float(v[1])) for k, v in self.ranges.items()}
+
+    def merged(self, table: Mapping[str, Any]) -> ValidationSettings:
+        """A copy with the keys of ``table`` replaced. A ``ranges`` table replaces the whole
+        model (so a file states every uncertain quantity); envelope pairs it no longer has are dropped."""
+        base = dataclasses.asdict(self)
+        over = dict(table)
+        if isinstance(over.get("ranges"), Mapping) and "envelope" not in over:
+            base["envelope"] = [pair for pair in base["envelope"] if all(n in over["ranges"] for n in pair)]
+        return section_from_dict(ValidationSettings, {**base, **over}, "validation")
+
+
+def default_settings(problem: Problem) -> ValidationSettings:
+    """Without a declared model: every varying training label over its training range
+    (interpolation between the grid points, no model error)."""
+    ranges = {k: [float(np.min(v)), float(np.max(v))] for k, v in problem.scenarios.labels.items() if np.ptp(v) > 0}
+    return ValidationSettings(ranges=ranges)
+
+
+# ----------------------------------------------------------------- sampling
+def _roles(problem: Problem, names: Sequence[str], what: str) -> dict[str, tuple[str, int]]:
+    """``name -> (role, index)`` with role ``label``, ``param``, ``x`` or ``r``; unknown names refused."""
+    sc, params = problem.scenarios, problem.parameters.names
+    n_r = sc.r.shape[1]
+    r_names = list(problem.names.r) if len(problem.names.r) == n_r else []
+    out: dict[str, tuple[str, int]] = {}
+    for name in names:
+        if name in params:
+            out[name] = ("param", params.index(name))
+        elif name in sc.labels and sc.build is not None:
+            out[name] = ("label", 0)
+        elif name in problem.names.x:
+            out[name] = ("x", list(problem.names.x).index(name))
+        elif name in r_names:
+            out[name] = ("r", r_names.index(name))
+        else:
+            labels = [k for k in sc.labels if k not in params] if sc.build is not None else []
+            raise ValidationError(
+                f"{what}: unknown name {name!r}; known: scenario labels {labels}, plant parameters {list(params)}, "
+                f"states {list(problem.names.x)}, references {r_names}")
+    return out
+
+
+def point_builder(problem: Problem, names: Sequence[str], what: str = "validation.ranges") -> Callable[..., Any]:
+    """``build(point) -> (x0, r)`` for points over ``names`` (see the module docstring)."""
+    roles = _roles(problem, names, what)
+    sc = problem.scenarios
+    labels = [k for k in sc.labels if k not in problem.parameters.names] if sc.build is not None else []
+    held = {k: float(np.median(sc.labels[k])) for k in labels}
+
+    def build(point: Mapping[str, float]) -> tuple[list[float], list[float]]:
+        if labels:
+            x0, r = sc.build({k: float(point.get(k, held[k])) for k in labels})  # type: ignore[misc]
+        else:
+            x0, r = sc.x0[0], sc.r[0]
+        x0, r = [float(v) for v in x0], [float(v) for v in np.ravel(r)]
+        for name, (role, i) in roles.items():
+            if role == "x":
+                x0[i] = float(point[name])
+            elif role == "r":
+                r[i] = float(point[name])
+        return x0, r
+
+    return build
+
+
+def scenarios_at(problem: Problem, points: Mapping[str, np.ndarray], what: str = "validation.ranges") -> Scenarios:
+    """The scenarios of ``problem`` at the given points (name -> ``(N,)`` values)."""
+    names = list(points)
+    roles = _roles(problem, names, what)
+    params = {k: np.asarray(v, float) for k, v in points.items() if roles[k][0] == "param"}
+    problem.parameters.check(params, what)
+    build = point_builder(problem, names, what)
+    cols = {k: np.atleast_1d(np.asarray(v, float)) for k, v in points.items()}
+    n = len(next(iter(cols.values())))
+    x0s, rs = zip(*(build({k: float(v[j]) for k, v in cols.items()}) for j in range(n)))
+    return Scenarios(np.array(x0s), np.array(rs), cols, params, build)
+
+
+def sample(problem: Problem, settings: ValidationSettings, n: int, seed: int) -> Scenarios:
+    """``n`` scenarios drawn uniformly over ``settings.ranges`` with generator ``seed``
+    (:meth:`ctpg.model.scenarios.Scenarios.sample`); the same seed gives the same scenarios."""
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
+        raise invalid(ValidationError, "validate", "samples", "must be a positive integer", n)
+    if not settings.ranges:
+        raise ValidationError("validation.ranges: no uncertainty model (give [validation.ranges] name = [low, high])")
+    names = list(settings.ranges)
+    roles = _roles(problem, names, "validation.ranges")
+    params = tuple(k for k in names if roles[k][0] == "param")
+    for end in (0, 1):
+        problem.parameters.check({k: settings.bounds[k][end] for k in params}, "validation.ranges")
+    return Scenarios.sample(int(n), settings.bounds, point_builder(problem, names), int(seed), params=params)
+
+
+# ------------------------------------------------------------ simulation
+@dataclasses.dataclass(frozen=True)
+class Results:
+    """Per-scenario results of one controller on one sample set (numpy, length ``N``)."""
+
+    label: str
+    cost: np.ndarray  # as training counts it (failure_cost for a failed scenario)
+    status: np.ndarray
+    t_end: np.ndarray
+    metrics: dict[str, np.ndarray]
+
+    @property
+    def failed(self) -> np.ndarray:
+        return self.status != OK
+
+
+def _tracked(problem: Problem) -> tuple[tuple[str, int], tuple[str, int]] | None:
+    tr = problem.names.tracking
+    if not tr:
+        return None
+    return problem.names.find(tr[0].output), problem.names.find(tr[0].command)
+
+
+_COMPILED: list[tuple[Problem, tuple[Any, ...], Callable[..., dict[str, Array]]]] = []
+
+
+def _chunk_function(owner: Problem, problem: Problem, peaks: Sequence[str], chunk: int, ts: np.ndarray) -> Callable[..., dict[str, Array]]:
+    """The jitted, device-sharded simulation of ``chunk`` scenarios of ``problem`` (``owner`` on
+    other scenarios), kept for the last few (owner, settings) so that repeated validations of one
+    controller compile once. The scenarios enter the trace only through a uniform plant-parameter
+    vector (a constant), which is part of the key."""
+    uniform = problem._uniform_theta
+    key = (tuple(peaks), chunk, ts.tobytes(), None if uniform is None else np.asarray(uniform).tobytes())
+    for prob, k, fn in _COMPILED:
+        if prob is owner and k == key:
+            return fn
+    fn = _compile_chunk(problem, peaks, chunk, ts)
+    _COMPILED.append((owner, key, fn))
+    del _COMPILED[:-8]
+    return fn
+
+
+def _compile_chunk(problem: Problem, peaks: Sequence[str], chunk: int, ts: np.ndarray) -> Callable[..., dict[str, Array]]:
+
+    dtype = problem.p0.dtype
+    ts_j = jnp.asarray(ts, dtype)
+    tracked = _tracked(problem)
+    peak_idx = [problem.names.find(s) for s in peaks]
+
+    def one(p: Array, x0: Array, r: Array, theta: Array) -> dict[str, Array]:
+        sol = solve_forward(problem, p, x0, r, theta, ts=ts_j)
+        res = finalise(problem, final_cost(problem, sol, r), jnp.zeros((0,), dtype), status_of(sol), sol)
+        zs = sol.ys[:-1]
+        sig = jax.vmap(lambda t, z: problem.signals(t, z[:-1], p, r, theta))(ts_j, zs)
+        valid = jnp.all(jnp.isfinite(zs), axis=1) & (ts_j <= sol.ts[-1])
+        out = {"cost": res.cost, "status": res.status, "t_end": res.t_end}
+        if tracked is not None:
+            (g, i), (gc, ic) = tracked
+            out["y"] = jnp.where(valid, sig[g][:, i], jnp.nan)
+            out["c"] = jnp.where(valid, sig[gc][:, ic], jnp.nan)
+        if peak_idx:
+            vals = jnp.stack([jnp.abs(sig[g][:, i]) for g, i in peak_idx], axis=1)
+            out["peaks"] = jnp.max(jnp.where(valid[:, None], vals, -jnp.inf), axis=0)
+        return out
+
+    per = lambda p, *data: jax.vmap(lambda x0, r, th: one(p, x0, r, th))(*data)
+    return jax.jit(_over_devices(per, chunk, split_devices()))
+
+
+def simulate(problem: Problem, p: Any, scenarios: Scenarios, settings: ValidationSettings, *, label: str = "",
+             on_chunk: Callable[[str, int, int], None] | None = None) -> Results:
+    """Run ``problem`` at parameters ``p`` on ``scenarios`` in chunks of ``settings.chunk``
+    (the last one padded); per-scenario cost, status and metrics. ``on_chunk(label, done, total)``
+    after each chunk."""
+    prob = problem if scenarios is problem.scenarios else problem.with_(scenarios=scenarios)
+    for s in settings.peaks:
+        try:
+            prob.names.find(s)
+        except ValueError as exc:
+            raise ValidationError(f"validation.peaks: {exc}") from None
+    ts = _metric_times(prob)
+    n, chunk = len(scenarios), min(settings.chunk, len(scenarios))
+    fn = _chunk_function(problem, prob, settings.peaks, chunk, ts)
+    x0, r, theta = (np.asarray(a) for a in prob.scenario_arrays())
+    p = jnp.asarray(p, prob.p0.dtype)
+    parts: list[dict[str, np.ndarray]] = []
+    for start in range(0, n, chunk):
+        idx = np.minimum(np.arange(start, start + chunk), n - 1)  # the last chunk repeats its last scenario
+        out = fn(p, *(jnp.asarray(a[idx]) for a in (x0, r, theta)))
+        keep = min(chunk, n - start)
+        part = {k: np.asarray(v)[:keep] for k, v in out.items()}
+        y, c = part.pop("y", None), part.pop("c", None)  # time series: reduced per chunk, so memory stays O(chunk)
+        if y is not None:
+            part.update(step_metrics(ts, y, c, settings.settle_band, settings.ss_window, settings.min_step))
+        parts.append(part)
+        if on_chunk is not None:
+            on_chunk(label, start + keep, n)
+    cat = {k: np.concatenate([q[k] for q in parts]) for k in parts[0]}
+    ok = cat["status"] == OK
+    metrics = {k: np.where(ok, cat[k], np.nan) for k in STEP_METRICS if k in cat}
+    for k, s in enumerate(settings.peaks):
+        metrics[f"peak_{s}"] = np.where(ok, cat["peaks"][:, k], np.nan)
+    return Results(label, cat["cost"].astype(float), cat["status"].astype(int), cat["t_end"].astype(float), metrics)
+
+
+def _metric_times(problem: Problem) -> np.ndarray:
+    return save_times(problem)
+
+
+# ---------------------------------------------------------------- metrics
+def _first_crossing(t: np.ndarray, e: np.ndarray, level: float) -> np.ndarray:
+    """First time each row of ``e`` reaches ``level`` (linear interpolation); NaN if never."""
+    above = e >= level
+    i = np.argmax(above, axis=1)
+    hit = above[np.arange(len(e)), i]
+    prev = np.maximum(i - 1, 0)
+    e0, e1 = e[np.arange(len(e)), prev], e[np.arange(len(e)), i]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac = np.where(i > 0, (level - e0) / (e1 - e0), 0.0)
+    tc = t[prev] + frac * (t[i] - t[prev])
+    return np.where(hit, tc, np.nan)
+
+
+def step_metrics(t: np.ndarray, y: np.ndarray, c: np.ndarray, band: float = 0.05, window: float = 0.5,
+                 min_step: float = 0.0) -> dict[str, np.ndarray]:
+    """Step-response metrics of outputs ``y`` (N, T) towards commands ``c`` (N, T) at times ``t``.
+
+    The step runs from ``y_0 = y(t_0)`` to the final command ``c(t_f)``, of size ``d``; with
+    ``e = (y - y_0)/d``: overshoot ``100 max(0, max e - 1)`` %, rise time from ``e = 0.1``
+    to ``e = 0.9`` (first crossings), settling time the time after which ``|e - 1| <= band``
+    (``inf`` when still outside at the end), steady-state error the mean of ``|y - c|`` over
+    ``t >= t_f - window`` (output units). Crossing times are linearly interpolated between
+    samples. A step with ``|d| <= min_step`` (or 0) has NaN overshoot, rise and settling time.
+    A first-order lag ``1 - exp(-t/tau)`` has rise time ``tau ln 9`` and settling time
+    ``tau ln 20``.
+    """
+    t, y, c = np.asarray(t, float), np.atleast_2d(np.asarray(y, float)), np.atleast_2d(np.asarray(c, float))
+    y0, target = y[:, 0], c[:, -1]
+    d = target - y0
+    small = ~(np.abs(d) > min_step)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        e = (y - y0[:, None]) / np.where(small, np.nan, d)[:, None]
+        overshoot = 100.0 * np.maximum(0.0, np.nanmax(np.where(np.isnan(e), -np.inf, e), axis=1) - 1.0)
+    rise = _first_crossing(t, e, 0.9) - _first_crossing(t, e, 0.1)
+    g = np.abs(e - 1.0) - band  # > 0: outside the band
+    outside = ~(g <= 0)  # NaN (stopped) counts as outside
+    any_out = outside.any(axis=1)
+    last = g.shape[1] - 1 - np.argmax(outside[:, ::-1], axis=1)
+    nxt = np.minimum(last + 1, g.shape[1] - 1)
+    rows = np.arange(len(g))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac = g[rows, last] / (g[rows, last] - g[rows, nxt])
+        settle = np.where(last == g.shape[1] - 1, np.inf, t[last] + frac * (t[nxt] - t[last]))
+    settle = np.where(any_out, settle, t[0])
+    win = t >= t[-1] - window - 1e-12
+    with np.errstate(invalid="ignore"):
+        sse = np.mean(np.abs(y[:, win] - c[:, win]), axis=1)
+    nan = np.full(len(y), np.nan)
+    return {"overshoot_pct": np.where(small, nan, overshoot), "rise_time": np.where(small, nan, rise),
+            "settling_time": np.where(small, nan, settle), "steady_state_error": sse}
+
+
+# ------------------------------------------------------------- aggregates
+def wilson_interval(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    """Wilson score interval for ``k`` failures in ``n`` trials (``scipy.stats.binomtest``)."""
+    from scipy.stats import binomtest
+
+    ci = binomtest(int(k), int(n)).proportion_ci(confidence_level=level, method="wilson")
+    return float(ci.low), float(ci.high)
+
+
+def percentiles(v: np.ndarray) -> dict[str, Any]:
+    """p50/p90/p99/max of the defined values (``inf`` counts, and is written as null), their count."""
+    v = np.asarray(v, float)
+    v = v[~np.isnan(v)]
+    if v.size == 0:
+        return {"p50": None, "p90": None, "p99": None, "max": None, "n": 0}
+    q = np.percentile(v, [50, 90, 99], method="higher")  # no interpolation, so an inf tail stays inf
+    out = {f"p{p}": finite_or_none(x) for p, x in zip((50, 90, 99), q)}
+    return {**out, "max": finite_or_none(np.max(v)), "n": int(v.size), "n_inf": int(np.sum(np.isinf(v)))}
+
+
+def concentration(scen: Scenarios, res: Results, bins: int = 5) -> dict[str, Any]:
+    """Where failures and high costs concentrate: per sampled variable, the failure rate in
+    each of ``bins`` equal-width bins of its range and the Spearman rank correlation of the
+    variable with the cost of the healthy scenarios (``scipy.stats.spearmanr``)."""
+    from scipy.stats import spearmanr
+
+    failed, ok = res.failed, ~res.failed
+    rate = float(np.mean(failed))
+    out: dict[str, Any] = {}
+    for name, v in scen.labels.items():
+        edges = np.linspace(np.min(v), np.max(v), bins + 1)
+        which = np.clip(np.searchsorted(edges, v, side="right") - 1, 0, bins - 1)
+        by_bin = [float(np.mean(failed[which == b])) if np.any(which == b) else None for b in range(bins)]
+        rho = spearmanr(v[ok], res.cost[ok]).statistic if ok.sum() > 2 and np.ptp(v[ok]) > 0 else float("nan")
+        worst_bin = max((r for r in by_bin if r is not None), default=0.0)
+        out[name] = {"bin_edges": edges.tolist(), "failure_rate_by_bin": by_bin,
+                     "max_bin_over_overall": finite_or_none(worst_bin / rate) if rate > 0 else None,
+                     "spearman_cost": finite_or_none(float(rho))}
+    return out
+
+
+def _point_args(scen: Scenarios, problem: Problem, j: int) -> str:
+    params = set(problem.parameters.names)
+    pt = scen.point(j)
+    scen_args = ",".join(f"{k}={v!r}" for k, v in pt.items() if k not in params)
+    par_args = ",".join(f"{k}={v!r}" for k, v in pt.items() if k in params)
+    return (f" --scenario {scen_args}" if scen_args else "") + (f" --plant-params {par_args}" if par_args else "")
+
+
+@dataclasses.dataclass(frozen=True)
+class Controller:
+    """One controller to validate: its problem, parameters, a label and the ``ctpg simulate``
+    options that select it (``replay``, e.g. ``missile --params run/params_best.npy``)."""
+
+    label: str
+    problem: Problem
+    p: np.ndarray
+    replay: str
+
+
+def summarise(ctrl: Controller, scen: Scenarios, res: Results, seed: int, n_worst: int) -> dict[str, Any]:
+    """The summary of one controller (the ``--json`` object)."""
+    n, k = len(res.cost), int(np.sum(res.failed))
+    lo, hi = wilson_interval(k, n)
+    order = np.lexsort((np.arange(n), -res.cost))[:n_worst]
+    worst = []
+    for j in order:
+        worst.append({"index": int(j), **scen.point(int(j)), "cost": float(res.cost[j]), "status": STATUS_NAMES[int(res.status[j])],
+                      **{m: finite_or_none(float(v[j])) for m, v in res.metrics.items()},
+                      "replay": f"ctpg simulate {ctrl.replay}{_point_args(scen, ctrl.problem, int(j))}"})
+    by_status = {STATUS_NAMES[int(s)]: int(np.sum(res.status == s)) for s in np.unique(res.status)}
+    return {
+        "label": ctrl.label, "n": n, "seed": int(seed), "failure_rate": k / n, "failure_ci": [lo, hi],
+        "failures_by_status": by_status,
+        "metrics": {"cost": percentiles(res.cost), **{m: percentiles(v) for m, v in res.metrics.items()}},
+        "worst": worst, "concentration": concentration(scen, res),
+    }
+
+
+@dataclasses.dataclass(frozen=True)
+class Validation:
+    """Controllers validated on one sample set (:func:`validate`): the scenarios, per controller its
+    :class:`Results` and its summary (:func:`summarise`, JSON-able, with ``wall_s`` and ``n_devices``)."""
+
+    scenarios: Scenarios
+    controllers: list[Controller]
+    results: list[Results]
+    summaries: list[dict[str, Any]]
+    settings: ValidationSettings
+
+    def to_json(self, command: str = "") -> dict[str, Any]:
+        """``summary.json``: the first controller's summary, the settings, the command and the others' summaries."""
+        return {**self.summaries[0], "settings": dataclasses.asdict(self.settings), "command": command,
+                **({"compare": self.summaries[1:]} if len(self.summaries) > 1 else {})}
+
+
+def validate(controllers: Sequence[Controller], settings: ValidationSettings, n: int, seed: int, *,
+             on_chunk: Callable[[str, int, int], None] | None = None) -> Validation:
+    """Validate each controller on the same ``n`` scenarios drawn with ``seed`` (from the first
+    controller's problem; each controller's own problem builds them from the same values).
+    ``on_chunk(label, done, total)`` is called after every chunk (progress)."""
+    if not controllers:
+        raise ValidationError("validate: no controller given")
+    scen = sample(controllers[0].problem, settings, n, seed)
+    results, summaries = [], []
+    for c in controllers:
+        own = scen if c is controllers[0] else scenarios_at(c.problem, scen.labels)
+        t = time.perf_counter()
+        res = simulate(c.problem, c.p, own, settings, label=c.label, on_chunk=on_chunk)
+        wall = time.perf_counter() - t
+        results.append(res)
+        summaries.append({**summarise(c, scen, res, seed, settings.worst), "wall_s": wall, "n_devices": len(split_devices())})
+    return Validation(scen, list(controllers), results, summaries, settings)

@@ -1,0 +1,79 @@
+"""Closed-loop simulation on the save grid: time histories of every signal.
+
+Used for plots, CSV export and ``ctpg simulate``. The forward ODE is the one of
+:mod:`ctpg.solve.forward` (same solver, tolerances and validity event); the signals
+(``y``, ``K``, ``u``, ``L``) are re-evaluated at the saved points.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ctpg.model.problem import Problem
+from ctpg.solve.forward import final_cost, solve_forward, status_of
+
+Array = jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class Trajectories:
+    """Histories for ``N`` scenarios on ``T`` save times (numpy, leading axis = scenario).
+
+    Points after a scenario stopped early (see ``status``/``t_end``) are NaN.
+    ``cost`` is the per-scenario ``int L dt + phi`` (unpenalised).
+    """
+
+    t: np.ndarray  # (T,)
+    x: np.ndarray  # (N, T, n_x)
+    xc: np.ndarray  # (N, T, n_xc)
+    y: np.ndarray  # (N, T, n_y)
+    r: np.ndarray  # (N, T, n_r)
+    K: np.ndarray  # (N, T, n_gains)
+    inputs: np.ndarray  # (N, T, n_inputs): the policy's inputs (scheduling variables)
+    u: np.ndarray  # (N, T, n_u)
+    L: np.ndarray  # (N, T)
+    cost: np.ndarray  # (N,)
+    status: np.ndarray  # (N,)
+    t_end: np.ndarray  # (N,)
+    final_state: np.ndarray  # (N, n_x)
+
+
+def save_times(problem: Problem) -> np.ndarray:
+    t0, t1 = problem.t_span
+    n = round((t1 - t0) / problem.solver.save_dt)
+    return np.linspace(t0, t1, n + 1)
+
+
+def simulate(problem: Problem, p: Any, *, policy: Any = None, ts: np.ndarray | None = None) -> Trajectories:
+    """Simulate every scenario of ``problem`` at parameters ``p`` (or a fixed ``policy`` module)."""
+    ts_np = save_times(problem) if ts is None else np.asarray(ts, float)
+    dtype = problem.p0.dtype
+    ts_j = jnp.asarray(ts_np, dtype)
+    # a fixed policy module brings its own parameters
+    prob = problem if policy is None else problem.with_(policy=policy)
+    data = prob.scenario_arrays()
+    pol_p = prob.p0 if policy is not None or p is None else jnp.asarray(p, dtype)
+
+    @jax.jit
+    def run(p: Array, *data: Array) -> dict[str, Array]:
+        def one(x0: Array, r: Array, theta: Array) -> dict[str, Array]:
+            sol = solve_forward(prob, p, x0, r, theta, ts=ts_j)
+            zs = sol.ys[:-1]  # saved points; the last row is t1 (SaveAt(t1=True))
+            sig = jax.vmap(lambda t, z: prob.signals(t, z[:-1], p, r, theta))(ts_j, zs)
+            valid = jnp.all(jnp.isfinite(zs), axis=1) & (ts_j <= sol.ts[-1])
+            mask = lambda a: jnp.where(valid.reshape((-1,) + (1,) * (a.ndim - 1)), a, jnp.nan)
+            return dict(
+                x=mask(sig["x"]), xc=mask(sig["xc"]), y=mask(sig["y"]), r=mask(sig["r"]),
+                K=mask(sig["K"]), u=mask(sig["u"]), L=mask(sig["L"]), inputs=mask(sig["inputs"]),
+                cost=final_cost(prob, sol, r), status=status_of(sol), t_end=sol.ts[-1], final_state=sol.ys[-1][: prob.n_x],
+            )
+
+        return jax.vmap(one)(*data)
+
+    out = {k: np.asarray(v) for k, v in run(pol_p, *data).items()}
+    return Trajectories(t=ts_np, **out)

@@ -1,0 +1,381 @@
+"""Backward passes: the costate equation and the parameter gradient (paper, eqs. (6) and (7)).
+
+With the closed-loop state ``s = [x; x_c]``, vector field ``F(t, s, p)`` and
+running cost ``L(t, s, p)`` (for one scenario ``(x_0, r, theta)``), the costate
+solves, backwards from ``t_f`` (eq. (6)),
+
+.. math::
+
+    \\dot\\lambda = -F_s^T \\lambda - L_s^T, \\qquad \\lambda(t_f) = \\phi_s^T,
+
+and the gradient is (eq. (7))
+
+.. math::
+
+    \\frac{dJ}{dp} = \\frac{dR}{dp} + \\int_{t_0}^{t_f} \\big(L_p + \\lambda^T F_p\\big)\\,dt.
+
+Both products ``lambda^T F_s + L_s`` and ``lambda^T F_p + L_p`` come from one
+``jax.vjp`` of ``(F, L)`` with cotangent ``(lambda, 1)``.
+
+The ways to get ``s(t)`` and ``mu = int (...) dt`` during the backward solve:
+
+- :func:`interpolating_backward` (Algorithm 1): ``w = [lambda; mu]`` with
+  ``mu' = -(lambda^T F_p + L_p)``, ``mu(t_f) = 0``, so ``mu(t_0) = int (...) dt``;
+  ``s(t)`` from the forward solve's dense interpolant; error control on
+  ``lambda`` only: ``mu`` is left out of the error norm, a seminorm in the sense of
+  Kidger, Chen & Lyons (2021), since no state depends on it. Because of that the
+  backward steps are set by ``lambda`` alone; the default (``mu="steps"``) therefore
+  solves ``lambda`` and integrates ``mu`` on exactly those steps with 3-point
+  Gauss-Legendre over the dense interpolants (:func:`step_quadrature`), which avoids
+  carrying ``dim(p)`` extra states through every Runge-Kutta stage.
+  ``mu="ode"`` keeps ``mu`` in the ODE state, Algorithm 1 to the letter.
+- :func:`forward_grid_backward` (the default of ``Interpolating``): the same
+  equations, integrated on the forward solve's own step grid (a forward step is
+  taken whole where the costate's step-size control allows it, subdivided where
+  not; no search in the interpolant, no dense costate buffer); ``mu`` by
+  Gauss-Legendre on each accepted step.
+- :func:`costate_backward` + :func:`gradient_quadrature`: ``lambda`` alone
+  (dense), then ``mu`` as a separate adaptive quadrature over both interpolants.
+- :func:`backsolve_backward` (Chen et al. 2018): ``s`` re-integrated backwards
+  with ``lambda`` and ``mu``; unstable for stable closed loops (paper, Remark 1).
+
+Why the interpolating adjoint is written here rather than taken from diffrax:
+diffrax offers backsolve (``BacksolveAdjoint``) and discretise-then-optimise
+(``RecursiveCheckpointAdjoint``) but no continuous adjoint on the interpolated
+forward solution, which is the paper's method.
+
+References: R. T. Q. Chen, Y. Rubanova, J. Bettencourt, D. Duvenaud, "Neural ordinary
+differential equations", NeurIPS 2018. P. Kidger, R. T. Q. Chen, T. Lyons, "'Hey, that's
+not an ODE': faster ODE adjoints via seminorms", ICML 2021.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import diffrax as dfx
+import jax
+import jax.numpy as jnp
+import optimistix as optx
+
+from ctpg.model.problem import Problem
+from ctpg.solve.forward import controller, succeeded
+
+Array = jax.Array
+
+
+def adjoint_products(problem: Problem, t: Array, s: Array, p: Array, r: Array, theta: Array, lam: Array) -> tuple[Array, Array, Array]:
+    """``(F(t, s, p), lambda^T F_s + L_s, lambda^T F_p + L_p)`` by one ``jax.vjp``."""
+    (ds, L), vjp = jax.vjp(lambda s_, p_: problem.closed_loop(t, s_, p_, r, theta), s, p)
+    gs, gp = vjp((lam, jnp.ones_like(L)))
+    return ds, gs, gp
+
+
+def terminal_costate(problem: Problem, sf: Array, r: Array, weight: Array = 1.0) -> Array:
+    """``lambda(t_f) = weight (d phi / d s)^T`` at the final closed-loop state.
+
+    ``weight`` is 0 for a solve that stopped early (its cost has no terminal term).
+    """
+    return weight * jax.grad(problem.terminal)(sf, r)
+
+
+def _backward_solve(
+    problem: Problem,
+    field: Callable[[Array, object, object], object],
+    w_f: object,
+    t_start: Array,
+    rtol: float,
+    atol: float,
+    norm: Callable[[object], Array],
+    dense: bool = False,
+) -> dfx.Solution:
+    """Integrate ``w' = field(t, w)`` from ``t_start`` down to ``t_0``."""
+    dtype = jax.tree_util.tree_leaves(w_f)[0].dtype
+    return dfx.diffeqsolve(
+        dfx.ODETerm(field),
+        problem.solver.solver,
+        jnp.asarray(t_start, dtype),
+        jnp.asarray(problem.t_span[0], dtype),
+        None,
+        w_f,
+        stepsize_controller=controller(problem, dtype, rtol, atol, norm),
+        saveat=dfx.SaveAt(t1=True, dense=dense),
+        max_steps=problem.solver.max_steps,
+        throw=False,
+    )
+
+
+def _stats(sol: dfx.Solution) -> tuple[Array, Array]:
+    return sol.stats["num_accepted_steps"], sol.stats["num_rejected_steps"]
+
+
+# 3-point Gauss-Legendre rule on [0, 1]: exact for polynomials of degree <= 5.
+_GL_NODES = (0.5 - 0.1 * 15**0.5, 0.5, 0.5 + 0.1 * 15**0.5)
+_GL_WEIGHTS = (5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0)
+
+
+def _interval(interp: dfx.DenseInterpolation, t: Array) -> Array:
+    """Index of the step of a dense solution containing ``t`` (unrolled binary search)."""
+    tt = t * interp.direction
+    i = jnp.searchsorted(interp.ts, tt, side="left", method="scan_unrolled") - 1
+    return jnp.clip(i, 0, jnp.maximum(interp.ts_size - 2, 0))
+
+
+def _local_evaluate(interp: dfx.DenseInterpolation, index: Array, t: Array) -> Array:
+    """Evaluate a dense solution at ``t`` on its step ``index`` (no search, no bounds check)."""
+    infos = jax.tree_util.tree_map(lambda a: a[index], interp.infos)
+    local = interp.interpolation_cls(t0=interp.ts[index], t1=interp.ts[index + 1], **infos)
+    return local.evaluate(t * interp.direction)
+
+
+def dense_state(sol: dfx.Solution, t: Array) -> Array:
+    """``sol``'s dense interpolant at ``t``: like ``sol.evaluate(t)``, but with an unrolled
+    search and no out-of-bounds handling (``t`` always lies in the solve's span here),
+    which is several times cheaper inside a vmapped backward solve."""
+    interp = sol.interpolation
+    return _local_evaluate(interp, _interval(interp, t), t)
+
+
+def _gauss_legendre(
+    problem: Problem,
+    p: Array,
+    r: Array,
+    theta: Array,
+    t_a: Array,
+    t_b: Array,
+    state_at: Callable[[Array], Array],
+    costate_at: Callable[[Array], Array],
+) -> Array:
+    """``int_{t_b}^{t_a} (L_p + lambda^T F_p) dt`` on one step by 3-point Gauss-Legendre,
+    with ``s = state_at(t)`` and ``lambda = costate_at(t)``."""
+    h = t_a - t_b
+    total = jnp.zeros_like(p)
+    for c, w in zip(_GL_NODES, _GL_WEIGHTS):
+        t = t_a - c * h
+        _, _, gp = adjoint_products(problem, t, state_at(t), p, r, theta, costate_at(t))
+        total = total + (w * h) * gp
+    return total
+
+
+def step_quadrature(problem: Problem, fwd: dfx.Solution, bwd: dfx.Solution, p: Array, r: Array, theta: Array) -> Array:
+    """``int_{t_0}^{t_f} (L_p + lambda^T F_p) dt`` on the backward solve's own steps.
+
+    On each accepted step ``[b, a]`` of the costate solve, 3-point Gauss-Legendre
+    with ``lambda`` from the backward and ``s`` from the forward dense interpolant.
+    A loop over the steps (its length differs per scenario; under ``vmap`` it runs
+    to the longest).
+    """
+    n_s = problem.n_s
+    bi = bwd.interpolation
+    ts = bi.ts * bi.direction  # stored in the solve's own (reversed) time
+    n_steps = jnp.maximum(bi.ts_size - 1, 0)
+
+    def body(k: Array, mu: Array) -> Array:
+        # the step runs from ts[k] down to ts[k + 1]
+        return mu + _gauss_legendre(
+            problem, p, r, theta, ts[k], ts[k + 1], lambda t: dense_state(fwd, t)[:n_s], lambda t: _local_evaluate(bi, k, t)
+        )
+
+    return jax.lax.fori_loop(0, n_steps, body, jnp.zeros_like(p))
+
+
+def forward_grid_backward(
+    problem: Problem,
+    fwd: dfx.Solution,
+    p: Array,
+    r: Array,
+    theta: Array,
+    t_start: Array,
+    rtol: float,
+    atol: float,
+    phi_weight: Array = 1.0,
+) -> tuple[Array, Array, tuple[Array, Array]]:
+    """Algorithm 1's backward pass, stepping on the forward solve's own step grid.
+
+    The costate ``lambda' = -(F_s^T lambda + L_s^T)`` is integrated backwards
+    with the forward solver's Runge-Kutta method (diffrax's single-step API,
+    ``solver.step``), in ``tau = -t``, under the costate's own error control
+    (``rtol``/``atol``, diffrax's ``PIDController``), with the forward grid points
+    as breakpoints: a step never crosses one, and a forward step whose length
+    the controller accepts is taken whole (else in equal parts no longer than the
+    controller's proposal). On every accepted (sub)step ``mu`` gets 3-point
+    Gauss-Legendre with ``lambda`` from the step's dense output and ``s`` from the
+    forward interpolant of step ``k``.
+
+    Why: the forward error control has already chosen steps that resolve the
+    closed loop's time scales (the costate equation is linear with the same
+    Jacobian ``F_s``), so most forward steps are accepted as they are; the step
+    index ``k`` is known, so the forward interpolant needs no search; and no dense
+    buffer for ``lambda`` is built. The error check keeps the costate accurate
+    where ``F_s`` is not smooth but the state is (e.g. ``|alpha|`` in a gain
+    schedule, where the forward solve takes no finer steps).
+
+    Returns ``(int (L_p + lambda^T F_p) dt, ok, (accepted, rejected))``.
+    ``t_start`` is ``t_f`` or the cut-off time of a scenario stopped early (both
+    the end of the forward grid); ``t_start == t_0`` means no backward pass.
+    """
+    n_s = problem.n_s
+    fi = fwd.interpolation
+    taus = -fi.ts  # tau = -t: increasing along the backward pass
+    n = jnp.where(t_start > problem.t_span[0], jnp.maximum(fi.ts_size - 1, 0), 0)
+    solver = problem.solver.solver
+    step_control = controller(problem, p.dtype, rtol, atol)
+
+    def field(tau: Array, lam: Array, k: Array) -> Array:
+        t = -tau
+        _, gs, _ = adjoint_products(problem, t, _local_evaluate(fi, k, t)[:n_s], p, r, theta, lam)
+        return gs  # d lambda / d tau = -d lambda / dt
+
+    term = dfx.ODETerm(field)
+    error_order = solver.error_order(term)
+    lam_f = terminal_costate(problem, fwd.ys[-1][:n_s], r, phi_weight)
+    k_last = jnp.maximum(n - 1, 0)
+    tau0, tau1 = taus[k_last + 1], taus[k_last]
+    solver_state = solver.init(term, tau0, tau1, lam_f, k_last)
+    _, control_state = step_control.init(term, tau0, tau1, lam_f, tau1 - tau0, k_last, solver.func, error_order)
+    zero = jnp.zeros((), jnp.int32)
+    max_attempts = problem.solver.max_steps
+
+    def body(c: tuple) -> tuple:
+        k, tau, dtau, lam, mu, sstate, cstate, acc, rej, failed = c
+        tau_end = taus[k]  # the forward grid point ending this forward step
+        # the remainder of the forward step in equal parts no longer than the proposal (no slivers)
+        rest = tau_end - tau
+        parts = jnp.ceil(jnp.clip(rest / dtau * (1 - 1e-6), 1.0, 1e6))
+        tau_next = jnp.where(parts == 1, tau_end, tau + rest / parts)
+        lam_c, lam_err, info, sstate_c, _ = solver.step(term, tau, tau_next, lam, k, sstate, False)
+        lam_err = jnp.where(jnp.isnan(lam_err), jnp.inf, lam_err)
+        keep, _, proposal, _, cstate, result = step_control.adapt_step_size(
+            tau, tau_next, lam, lam_c, k, lam_err, error_order, cstate
+        )
+        local = solver.interpolation_cls(t0=tau, t1=tau_next, **info)
+        dmu = _gauss_legendre(
+            problem, p, r, theta, -tau, -tau_next, lambda t: _local_evaluate(fi, k, t)[:n_s], lambda t: local.evaluate(-t)
+        )
+        landed = keep & (tau_next == tau_end)
+        k_new = jnp.where(landed, k - 1, k)
+        dtau_new = proposal - jnp.where(keep, tau_next, tau)
+        keep_ = lambda new, old: jnp.where(keep, new, old)
+        return (
+            k_new,
+            keep_(tau_next, tau),
+            dtau_new,
+            keep_(lam_c, lam),
+            keep_(mu + dmu, mu),
+            jax.tree_util.tree_map(keep_, sstate_c, sstate),
+            cstate,
+            acc + keep,
+            rej + ~keep,
+            # a rejected step whose successor would fall below dtmin (step-size collapse), or
+            # the step budget (max_steps attempts) spent before t_0
+            failed | (~keep & (result != dfx.RESULTS.successful)) | ((acc + rej + 1 >= max_attempts) & (k_new >= 0)),
+        )
+
+    carry = (n - 1, tau0, tau1 - tau0, lam_f, jnp.zeros_like(p), solver_state, control_state, zero, zero, jnp.zeros((), bool))
+    out = jax.lax.while_loop(lambda c: (c[0] >= 0) & ~c[-1], body, carry)
+    _, _, _, lam0, mu0, _, _, acc, rej, failed = out
+    ok = ~failed & jnp.all(jnp.isfinite(lam0)) & jnp.all(jnp.isfinite(mu0))
+    return mu0, ok, (acc, rej)
+
+
+def interpolating_backward(
+    problem: Problem,
+    fwd: dfx.Solution,
+    p: Array,
+    r: Array,
+    theta: Array,
+    t_start: Array,
+    rtol: float,
+    atol: float,
+    mu: str = "steps",
+    phi_weight: Array = 1.0,
+) -> tuple[Array, Array, tuple[Array, Array]]:
+    """Algorithm 1's backward pass on the dense forward solution ``fwd``.
+
+    Returns ``(int (L_p + lambda^T F_p) dt, ok, (accepted, rejected))``.
+    ``mu="steps"``: ``lambda`` solved (dense), ``mu`` by :func:`step_quadrature`;
+    ``mu="ode"``: ``w = [lambda; mu]`` solved together.
+    """
+    n_s = problem.n_s
+    if mu == "steps":
+        bwd = costate_backward(problem, fwd, p, r, theta, t_start, rtol, atol, phi_weight)
+        return step_quadrature(problem, fwd, bwd, p, r, theta), succeeded(bwd), _stats(bwd)
+    # mu == "ode" (the values are checked by ctpg.solve.gradients.Interpolating)
+
+    def field(t: Array, w: tuple[Array, Array], args: object) -> tuple[Array, Array]:
+        lam, _ = w
+        s = dense_state(fwd, t)[:n_s]  # one interpolant evaluation per stage
+        _, gs, gp = adjoint_products(problem, t, s, p, r, theta, lam)
+        return -gs, -gp
+
+    sf = fwd.ys[-1][:n_s]
+    w_f = (terminal_costate(problem, sf, r, phi_weight), jnp.zeros_like(p))
+    sol = _backward_solve(problem, field, w_f, t_start, rtol, atol, norm=lambda w: optx.rms_norm(w[0]))
+    mu0 = sol.ys[1][-1]
+    return mu0, succeeded(sol), _stats(sol)
+
+
+def costate_backward(
+    problem: Problem, fwd: dfx.Solution, p: Array, r: Array, theta: Array, t_start: Array, rtol: float, atol: float,
+    phi_weight: Array = 1.0,
+) -> dfx.Solution:
+    """``lambda(t)`` alone, backwards on the dense forward solution, with dense output."""
+    n_s = problem.n_s
+
+    def field(t: Array, lam: Array, args: object) -> Array:
+        s = dense_state(fwd, t)[:n_s]
+        _, gs, _ = adjoint_products(problem, t, s, p, r, theta, lam)
+        return -gs
+
+    lam_f = terminal_costate(problem, fwd.ys[-1][:n_s], r, phi_weight)
+    return _backward_solve(problem, field, lam_f, t_start, rtol, atol, norm=optx.rms_norm, dense=True)
+
+
+def gradient_quadrature(
+    problem: Problem,
+    fwd: dfx.Solution,
+    bwd: dfx.Solution,
+    p: Array,
+    r: Array,
+    theta: Array,
+    t_start: Array,
+    rtol: float,
+    atol: float,
+) -> tuple[Array, Array, tuple[Array, Array]]:
+    """``int_{t_0}^{t_f} (L_p + lambda^T F_p) dt`` over the two dense solutions.
+
+    An adaptive quadrature: ``mu' = -(L_p + lambda^T F_p)`` whose right-hand side
+    does not depend on ``mu``, integrated with error control on ``mu``.
+    """
+    n_s = problem.n_s
+
+    def field(t: Array, mu: Array, args: object) -> Array:
+        s = dense_state(fwd, t)[:n_s]
+        lam = dense_state(bwd, t)
+        _, _, gp = adjoint_products(problem, t, s, p, r, theta, lam)
+        return -gp
+
+    sol = _backward_solve(problem, field, jnp.zeros_like(p), t_start, rtol, atol, norm=optx.rms_norm)
+    return sol.ys[-1], succeeded(sol), _stats(sol)
+
+
+def backsolve_backward(
+    problem: Problem, sf: Array, p: Array, r: Array, theta: Array, t_start: Array, rtol: float, atol: float,
+    phi_weight: Array = 1.0,
+) -> tuple[Array, Array, Array, tuple[Array, Array]]:
+    """Backsolve adjoint: ``w = [s; lambda; mu]`` from ``[s(t_f); phi_s; 0]`` down to ``t_0``.
+
+    ``s' = F``, ``lambda' = -(lambda^T F_s + L_s)``, ``mu' = -(lambda^T F_p + L_p)``;
+    error control on ``s`` and ``lambda``. Returns ``(mu(t_0), s_back(t_0), ok, stats)``.
+    """
+
+    def field(t: Array, w: tuple[Array, Array, Array], args: object) -> tuple[Array, Array, Array]:
+        s, lam, _ = w
+        ds, gs, gp = adjoint_products(problem, t, s, p, r, theta, lam)
+        return ds, -gs, -gp
+
+    w_f = (sf, terminal_costate(problem, sf, r, phi_weight), jnp.zeros_like(p))
+    sol = _backward_solve(
+        problem, field, w_f, t_start, rtol, atol, norm=lambda w: optx.rms_norm((w[0], w[1]))
+    )
+    return sol.ys[2][-1], sol.ys[0][-1], succeeded(sol), _stats(sol)

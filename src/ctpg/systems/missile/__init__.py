@@ -1,0 +1,135 @@
+"""The paper's example: a three-loop autopilot for a tail-controlled missile (Section 4).
+
+This module is written to be read as a template for setting up your own plant. It
+builds, piece by piece, the :class:`ctpg.model.problem.Problem` of the paper's Section 4
+(see also ``spec/missile-example.md``, which pins down the details):
+
+1. :class:`MissileConstants` -- the model constants of the paper's Table 1.
+2. :class:`MissilePlant` -- the plant ``x' = f(t, x, u)``, ``y = h(t, x)``.
+3. :class:`ThreeLoopAutopilot` -- the controller *structure*: where the tunable
+   gains ``K = (K_A, K_I, K_R)`` enter the loop.
+4. :func:`make_policy` -- the neural network ``K = pi(|alpha|, M, h; p)``.
+5. :func:`running_cost` -- the running cost ``L``.
+6. :func:`scenario_grid` -- the training ensemble of initial states and commands.
+7. :func:`valid_region` -- where the state must stay (divergence detection).
+8. :func:`make_problem` -- everything together; :func:`from_config` is the factory the
+   command-line tool calls with the config's ``[problem]`` tables.
+9. :data:`NAMES` -- names, units and figure choices of the signals.
+
+Plant parameters (model uncertainty): five multiplicative factors, nominal 1,
+``ca_scale``, ``cn_scale``, ``cm_scale`` multiply ``C_A``, ``C_N``, ``C_M`` wherever they
+appear (forces, moment and the ``a_z`` measurement); ``wa_scale`` and ``za_scale``
+multiply the actuator's natural frequency and damping ratio.
+
+Plant (longitudinal dynamics of a tail-controlled skid-to-turn airframe; paper, eqs. (11), (12))
+----------------------------------------------------------------------------------------------
+State ``x = [h, V, alpha, q, theta, delta, delta_dot]`` (altitude m, speed m/s, angle
+of attack rad, pitch rate rad/s, pitch angle rad, fin deflection rad, fin rate rad/s),
+input ``u = [delta_c]`` (fin command, rad)::
+
+    rho = rho0 exp(-h/H)                 V_s = sqrt(gamma_a R_a (T0 - lambda h))
+    M   = V / V_s                        Q   = rho V^2 / 2          gamma = theta - alpha
+    C_A = a_a
+    C_N = a_n alpha^3 + b_n alpha|alpha| + c_n (2 - M/3) alpha + d_n delta
+    C_M = a_m alpha^3 + b_m alpha|alpha| + c_m (-7 + 8M/3) alpha + d_m delta
+
+    dh/dt         = V sin(gamma)
+    dV/dt         = QS/m (C_N sin(alpha) + C_A cos(alpha)) - g sin(gamma)
+    dalpha/dt     = QS/(mV) (C_N cos(alpha) - C_A sin(alpha)) + g/V cos(gamma) + q
+    dq/dt         = QSd/I_yy C_M
+    dtheta/dt     = q
+    ddelta/dt     = delta_dot
+    ddelta_dot/dt = -omega_a^2 (delta - delta_c) - 2 zeta_a omega_a delta_dot
+
+Normal specific force, positive nose-down (a positive ``a_z`` needs ``alpha < 0``)::
+
+    a_z = QS/m (C_N cos(alpha) - C_A sin(alpha))
+
+which is algebraically the paper's ``a_z = -V dgamma/dt - g cos(gamma)``, but needs no
+derivative of the state.
+
+Output ``y = [a_z, q, V, gamma, |alpha|, M, h]`` (indices :data:`Y_AZ` ... :data:`Y_H`):
+everything the autopilot and the policy need.
+
+Controller: the Raytheon three-loop autopilot with a reference model (paper, eqs. (13), (15))
+------------------------------------------------------------------------------------------
+Controller state ``x_c = [x_int, a_z_ref]`` (both start at 0), reference
+``r = [a_z_cmd]`` (constant per scenario)::
+
+    dx_int/dt   = K_A (a_z_cmd - a_z) + q + (a_z_cmd + g cos(gamma)) / V
+    da_z_ref/dt = (a_z_cmd - a_z_ref) / 0.2          (a_z_ref = a_z_cmd (1 - e^{-5t}))
+    delta_c     = K_I x_int + K_R q
+
+Policy (gain scheduling network; paper, eq. (14))
+-------------------------------------------------
+``(K_A, K_I, K_R) = K_lb + (K_ub - K_lb) sigmoid(MLP(|alpha|/(pi/6), M/4, h/11000))``
+with ``MLP: 3 -> 10 (tanh) -> 10 (tanh) -> 3 (linear)``: 183 parameters, Glorot-uniform
+weights and zero biases. Case ``unscaled`` drops the sigmoid scaling layer.
+
+Cost
+----
+::
+
+    L = 100 ((a_z - a_z_ref)/(1 + |a_z_cmd|))^2 + 0.01 (delta_c/(5 pi/36))^2 + 0.1 (delta_dot/1.5)^2
+    phi = 0,    R(p) = 1e-4 ||p||_2^2,    t in [0, 3] s.
+
+The measured step counts, per-scenario costs and state excursions behind
+:data:`MAX_STEPS`, :data:`FAILURE_COST` and :data:`VALID_BOUNDS` are in
+``docs/run-notes.md``.
+"""
+
+from __future__ import annotations
+
+import math
+from importlib import resources
+from typing import Any
+
+from ctpg.model.system import System
+from ctpg.systems.missile.autopilot import *  # noqa: F403
+from ctpg.systems.missile.factory import *  # noqa: F403
+from ctpg.systems.missile.plant import *  # noqa: F403
+
+#: The default uncertainty model of ``ctpg validate missile`` (:class:`ctpg.signoff.montecarlo.ValidationSettings`):
+#: initial conditions and commands over the training envelope and a little past it (the grid has
+#: h0 5000-8000 m, V0 700-900 m/s, a_z,cmd +-100 m/s^2 and alpha0 = 0), a nonzero initial angle of
+#: attack (+-2 deg), the aerodynamic coefficient scales +-20 % and the actuator's frequency and
+#: damping +-10 %; peaks of the fin angle, fin rate and angle of attack; steps under 5 m/s^2 get no
+#: overshoot/rise/settling time (they are relative to the step).
+VALIDATION: dict[str, Any] = {
+    "ranges": {
+        "h0": [4500.0, 8500.0], "V0": [650.0, 950.0], "az_cmd": [-110.0, 110.0], "alpha": [-math.radians(2.0), math.radians(2.0)],
+        "ca_scale": [0.8, 1.2], "cn_scale": [0.8, 1.2], "cm_scale": [0.8, 1.2], "wa_scale": [0.9, 1.1], "za_scale": [0.9, 1.1],
+    },
+    "peaks": ["delta", "delta_dot", "alpha"],
+    "min_step": 5.0,
+    "envelope": [["V0", "h0"], ["az_cmd", "alpha"], ["cm_scale", "cn_scale"]],
+}
+
+#: The paper's Table 4 (Julia, float32, quad-core 2.8 GHz laptop), for ``ctpg reproduce``.
+PAPER_TABLE = {
+    "base": {"J": 1.993292, "iterations": "1238", "time_s": 5888.4, "per_iter_s": 4.756, "failure": "none"},
+    "unscaled": {"J": 0.866841, "iterations": "2002 (cap)", "time_s": 18419.3, "per_iter_s": 9.200, "failure": "frequent divergence"},
+    "discrete": {"J": 1.744865, "iterations": "2002 (cap)", "time_s": 20293.3, "per_iter_s": 10.137, "failure": "frequent failure"},
+}
+
+
+def _operating_points(problem: Any, p: Any, grid: Any = None) -> Any:
+    """Trimmed operating points over ``(h, Mach, alpha)``: :func:`ctpg.systems.missile.trim.operating_points`."""
+    from ctpg.systems.missile.trim import operating_points
+
+    return operating_points(problem, p, grid)
+
+
+#: The missile as the command-line tool knows it (``ctpg train missile``).
+SYSTEM = System(
+    factory=from_config,  # noqa: F405
+    name="missile",
+    cases=("base", "unscaled", "discrete", "constant", "robust", "lpv", "lpv_sparse"),
+    default_case="base",
+    schedules=("paper", "fast"),
+    reproduced=("base", "unscaled", "discrete"),  # the paper's Table 3
+    configs=resources.files(__name__).joinpath("configs"),
+    validation=VALIDATION,
+    paper_table=PAPER_TABLE,
+    operating_points=_operating_points,
+)

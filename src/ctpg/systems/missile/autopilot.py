@@ -1,0 +1,144 @@
+"""The controller side of the missile example: the three-loop autopilot with its reference model
+(paper, eqs. (13), (15)), the running cost and the gain-scheduling network (eq. (14)).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import ClassVar
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from ctpg.model.policies import MLP, Bounded, Constant, Normalised
+from ctpg.model.structures import AbstractStructure
+from ctpg.systems.missile.plant import (
+    K_A,
+    K_I,
+    K_R,
+    R_AZ_CMD,
+    X_DELTA_DOT,
+    XC_AZ_REF,
+    XC_INT,
+    Y_ABS_ALPHA,
+    Y_AZ,
+    Y_GAMMA,
+    Y_H,
+    Y_MACH,
+    Y_Q,
+    Y_V,
+    MissileConstants,
+)
+
+Array = jax.Array
+
+
+#: Characteristic maxima ``(alpha_max, M_max, h_max)`` normalising the policy inputs.
+INPUT_SCALE = (math.pi / 6, 4.0, 11000.0)
+#: Gain bounds of the scaling layer for ``(K_A, K_I, K_R)``.
+K_LB = (1e-3, 1e-3, 1e-3)
+K_UB = (4.0, 0.2, 2.0)
+#: Network widths: three affine layers 3 -> 10 (tanh) -> 10 (tanh) -> 3 (linear).
+WIDTHS = (3, 10, 10, 3)
+#: Time constant of the first-order reference model, s.
+TAU_REF = 0.2
+
+# ------------------------------------------------------------------- structure
+class ThreeLoopAutopilot(AbstractStructure):
+    """The three-loop autopilot plus the reference model; implements :class:`ctpg.model.problem.Structure`.
+
+    ``x_c = [x_int, a_z_ref]`` starting at 0, ``r = [a_z_cmd]``,
+    ``K = [K_A, K_I, K_R]`` from the policy, which sees ``[|alpha|, M, h]``
+    (raw: the normalisation is the policy's :class:`ctpg.model.policies.Normalised` layer)::
+
+        dx_int/dt   = K_A (a_z_cmd - a_z) + q + (a_z_cmd + g cos(gamma)) / V
+        da_z_ref/dt = (a_z_cmd - a_z_ref) / tau_ref
+        delta_c     = K_I x_int + K_R q
+    """
+
+    g: float = eqx.field(default=MissileConstants.g, static=True)
+    tau_ref: float = eqx.field(default=TAU_REF, static=True)
+    n_xc: ClassVar[int] = 2
+    n_gains: ClassVar[int] = 3
+
+    def xc0(self, r: Array) -> Array:
+        return jnp.zeros((2,), r.dtype)
+
+    def policy_inputs(self, t: Array, xc: Array, y: Array, r: Array) -> Array:
+        return jnp.stack([y[Y_ABS_ALPHA], y[Y_MACH], y[Y_H]])
+
+    def dynamics(self, t: Array, xc: Array, y: Array, r: Array, K: Array) -> Array:
+        a_z_cmd = r[R_AZ_CMD]
+        a_z, q, V, gamma = y[Y_AZ], y[Y_Q], y[Y_V], y[Y_GAMMA]
+        dx_int = K[K_A] * (a_z_cmd - a_z) + q + (a_z_cmd + self.g * jnp.cos(gamma)) / V
+        da_z_ref = (a_z_cmd - xc[XC_AZ_REF]) / self.tau_ref
+        return jnp.stack([dx_int, da_z_ref]).astype(y.dtype)
+
+    def control(self, t: Array, xc: Array, y: Array, r: Array, K: Array) -> Array:
+        delta_c = K[K_I] * xc[XC_INT] + K[K_R] * y[Y_Q]
+        return jnp.reshape(delta_c, (1,)).astype(y.dtype)
+
+
+def reference_model_az(t: Array | float, a_z_cmd: float, tau_ref: float = TAU_REF) -> Array:
+    """Closed form of the reference model from ``a_z_ref(0) = 0``: ``a_z_cmd (1 - exp(-t/tau))``."""
+    return a_z_cmd * (1.0 - jnp.exp(-jnp.asarray(t) / tau_ref))
+
+
+# ------------------------------------------------------------------------ cost
+def running_cost(t: Array, x: Array, xc: Array, y: Array, u: Array, r: Array) -> Array:
+    """``L = 100 ((a_z - a_z_ref)/(1+|a_z_cmd|))^2 + 0.01 (delta_c/(5 pi/36))^2 + 0.1 (delta_dot/1.5)^2``.
+
+    The tracking error is normalised by the command so that every command
+    contributes comparably to the ensemble mean (the 1 admits ``a_z_cmd = 0``).
+    """
+    return tracking_cost(y[Y_AZ], xc[XC_AZ_REF], r[R_AZ_CMD], u[0], x[X_DELTA_DOT])
+
+
+def tracking_cost(a_z: Array, a_z_ref: Array, a_z_cmd: Array, delta_c: Array, delta_dot: Array) -> Array:
+    """The terms of :func:`running_cost` from the signals themselves (also used by :mod:`ctpg.systems.missile.lpv`)."""
+    e = (a_z - a_z_ref) / (1.0 + jnp.abs(a_z_cmd))
+    return 100.0 * e**2 + 0.01 * (delta_c / (5 * math.pi / 36)) ** 2 + 0.1 * (delta_dot / 1.5) ** 2
+
+
+# ---------------------------------------------------------------------- policy
+CASES = ("base", "unscaled", "discrete")
+
+
+def _check_case(case: str) -> None:
+    if case not in CASES:
+        raise ValueError(f"unknown missile case {case!r}; known: {', '.join(CASES)}")
+
+
+def make_policy(
+    case: str = "base",
+    seed: int = 0,
+    init: str = "glorot",
+    dtype: jnp.dtype | None = None,
+    widths: Sequence[int] = WIDTHS,
+    k_lb: Sequence[float] = K_LB,
+    k_ub: Sequence[float] = K_UB,
+    input_scale: Sequence[float] = INPUT_SCALE,
+    activations: Sequence[str] | None = None,
+) -> eqx.Module:
+    """The gain-scheduling network ``K = pi([|alpha|, M, h]; p)``.
+
+    ``base`` / ``discrete``: ``Normalised(Bounded(MLP(widths), k_lb, k_ub), input_scale)``,
+    i.e. ``K = K_lb + (K_ub - K_lb) sigmoid(MLP(x / input_scale))``.
+    ``unscaled``: ``Normalised(MLP(widths), input_scale)``, the linear output is ``K``.
+    With the default widths both have 183 parameters (flat layout: all weights, layer
+    by layer, row-major, then all biases; see :func:`ctpg.model.policies.flat_layout`).
+    ``activations`` defaults to tanh on the hidden layers and a linear output layer.
+    """
+    _check_case(case)
+    if activations is None:
+        activations = ("tanh",) * (len(widths) - 2) + ("linear",)  # ("tanh", "tanh", "linear")
+    net = MLP(widths, activations, seed=seed, init=init, dtype=dtype)
+    inner = net if case == "unscaled" else Bounded(net, k_lb, k_ub)
+    return Normalised(inner, input_scale)
+
+
+def fixed_gain_policy(KA: float, KI: float, KR: float, dtype: jnp.dtype | None = None) -> Constant:
+    """The classical fixed-gain autopilot: :class:`ctpg.model.policies.Constant` with ``K = (K_A, K_I, K_R)``."""
+    return Constant([KA, KI, KR], dtype)

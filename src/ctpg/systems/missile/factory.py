@@ -1,0 +1,202 @@
+"""The missile problem put together (paper, Table 2), and ``from_config``, the factory that the
+command-line tool calls with the config's ``[problem]`` tables (plain keyword arguments)."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from typing import Any
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from ctpg.model.policies import MLP, Bounded, Constant, Normalised
+from ctpg.model.problem import Cost, L2Regulariser, Problem, SolverSettings
+from ctpg.model.scenarios import Scenarios
+from ctpg.systems.missile import lpv as missile_lpv
+from ctpg.systems.missile.autopilot import (
+    INPUT_SCALE,
+    K_LB,
+    K_UB,
+    WIDTHS,
+    ThreeLoopAutopilot,
+    _check_case,
+    make_policy,
+    running_cost,
+)
+from ctpg.systems.missile.plant import MissileConstants, MissilePlant, valid_region
+from ctpg.systems.missile.settings import (
+    AZ_CMD,
+    FAILURE_COST,
+    H0,
+    MAX_STEPS,
+    NAMES,
+    POLICY_KINDS,
+    REG_WEIGHT,
+    T_SPAN,
+    V0,
+    robust_scenarios,
+    scenario_grid,
+)
+
+
+# --------------------------------------------------------------------- problem
+def make_problem(
+    case: str = "base",
+    seed: int = 0,
+    init: str = "glorot",
+    dtype: jnp.dtype | None = None,
+    scenarios: Scenarios | None = None,
+    rtol: float = 1e-3,
+    atol: float = 1e-6,
+    max_steps: int = MAX_STEPS,
+    failure_cost: float = FAILURE_COST,
+    policy: eqx.Module | None = None,
+    constants: MissileConstants = MissileConstants(),  # noqa: B008 (frozen dataclass)
+    regulariser: float = REG_WEIGHT,
+    failure_gradient: str = "zero",
+) -> Problem:
+    """The paper's missile autopilot problem (Table 2).
+
+    ``case``: ``"base"`` (bounded network), ``"unscaled"`` (no scaling layer) or
+    ``"discrete"`` (same problem as ``base``; the fixed-step Euler gradient,
+    :class:`ctpg.solve.gradients.Euler`, is chosen separately). ``scenarios`` defaults to
+    :func:`scenario_grid`; ``policy`` overrides the network (e.g.
+    :func:`fixed_gain_policy`). Solver: Tsit5 on ``[0, 3]`` s, saved every 0.01 s.
+    """
+    _check_case(case)
+    if policy is None:
+        policy = make_policy(case, seed=seed, init=init, dtype=dtype)
+    return Problem(
+        plant=MissilePlant(constants),
+        structure=ThreeLoopAutopilot(g=constants.g),
+        policy=policy,
+        cost=Cost(running_cost, None, L2Regulariser(regulariser) if regulariser else None),
+        scenarios=scenario_grid() if scenarios is None else scenarios,
+        t_span=T_SPAN,
+        solver=SolverSettings(rtol=rtol, atol=atol, save_dt=0.01, max_steps=max_steps),
+        valid=valid_region(),
+        failure_cost=failure_cost,
+        failure_gradient=failure_gradient,
+        names=NAMES,
+    )
+
+
+# ----------------------------------------------------------- config factory
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicySection:
+    """``[problem.policy]``: the gain-scheduling network (paper, eq. (14) and Section 4.2).
+
+    ``kind = "constant"`` replaces the network by three constant gains behind the same bounding
+    layer, ``K = K_lb + (K_ub - K_lb) sigmoid(z)`` with ``z`` the 3 parameters (zero at the start:
+    the middle of the bounds) -- the best fixed-gain autopilot, trained by the same tool on the same
+    scenarios, to show what scheduling buys. ``widths``, ``activations``, ``init`` and
+    ``input_scale`` are then unused, and ``scaling`` must stay true.
+    """
+
+    kind: str = "network"
+    widths: list[int] = dataclasses.field(default_factory=lambda: list(WIDTHS))
+    activations: list[str] = dataclasses.field(default_factory=lambda: ["tanh", "tanh", "linear"])
+    scaling: bool = True
+    k_lb: list[float] = dataclasses.field(default_factory=lambda: list(K_LB))
+    k_ub: list[float] = dataclasses.field(default_factory=lambda: list(K_UB))
+    input_scale: list[float] = dataclasses.field(default_factory=lambda: list(INPUT_SCALE))
+    init: str = "glorot"
+
+
+@dataclasses.dataclass(frozen=True)
+class ScenariosSection:
+    """``[problem.scenarios]``: the training grid (and optional plant-parameter axes)."""
+
+    h0: list[float] = dataclasses.field(default_factory=lambda: list(H0))
+    V0: list[float] = dataclasses.field(default_factory=lambda: list(V0))
+    az_cmd: list[float] = dataclasses.field(default_factory=lambda: list(AZ_CMD))
+    plant_params: dict[str, Any] = dataclasses.field(default_factory=dict)  # name -> list of values (grid axes)
+    #: robust design: plant parameters drawn uniformly, name -> [low, high], ``copies`` draws per grid point
+    uncertainty: dict[str, Any] = dataclasses.field(default_factory=dict)
+    copies: int = 1
+    uncertainty_seed: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class CostSection:
+    """``[problem.cost]``: regulariser weight and failure handling."""
+
+    regulariser: float = REG_WEIGHT
+    failure_cost: float = FAILURE_COST
+    failure_gradient: str = "zero"  # or "partial" (see ctpg.model.problem.Problem)
+
+
+def from_config(
+    seed: int = 0,
+    policy: Mapping[str, Any] | None = None,
+    scenarios: Mapping[str, Any] | None = None,
+    cost: Mapping[str, Any] | None = None,
+    structure: str = "three_loop",
+    lpv: Mapping[str, Any] | None = None,
+) -> Problem:
+    """The factory behind ``ctpg train missile``: the problem from the config's ``[problem.policy]``,
+    ``[problem.scenarios]`` and ``[problem.cost]`` tables (keys as in :class:`PolicySection`,
+    :class:`ScenariosSection`, :class:`CostSection`), with the network seeded by ``seed``.
+    ``structure = "lpv"`` puts the LPV autopilot of :mod:`ctpg.systems.missile.lpv` in place of
+    the three-loop one (its ``[problem.lpv]`` table: :class:`ctpg.systems.missile.lpv.LPVSection`).
+
+    Raises :class:`ctpg.runs.config.ConfigError` naming the key of a bad value.
+    """
+    import jax.numpy as jnp
+
+    from ctpg.model._validation import ConfigError, reworded, section_from_dict
+    from ctpg.model.policies import PolicyError
+    from ctpg.model.problem import ProblemError
+    from ctpg.model.scenarios import ScenarioError
+
+    pc = section_from_dict(PolicySection, policy, "problem.policy")
+    sc = section_from_dict(ScenariosSection, scenarios, "problem.scenarios")
+    cc = section_from_dict(CostSection, cost, "problem.cost")
+    for key, value in sc.plant_params.items():
+        if not (isinstance(value, list) and value and all(isinstance(v, int | float) for v in value)):
+            raise ConfigError(f"problem.scenarios.plant_params.{key}: expected a non-empty list of numbers, got {value!r}")
+    for key, value in sc.uncertainty.items():
+        if not (isinstance(value, list) and len(value) == 2 and all(isinstance(v, int | float) for v in value)):
+            raise ConfigError(f"problem.scenarios.uncertainty.{key}: expected [low, high], got {value!r}")
+    MissilePlant.parameters.check({k: v for k, v in sc.uncertainty.items()}, "problem.scenarios.uncertainty")
+    if any(v <= 0 for v in sc.V0):
+        raise ConfigError(f"problem.scenarios.V0: speeds must be positive, got {sc.V0}")
+    if structure not in ("three_loop", "lpv"):
+        raise ConfigError(f"problem.structure: unknown structure {structure!r}; known: three_loop, lpv")
+    if structure == "lpv":
+        return missile_lpv.make_problem(seed, pc, sc, cc, missile_lpv.lpv_kwargs(lpv))
+    if lpv:
+        raise ConfigError("problem.lpv: only used with problem.structure = \"lpv\"")
+    if len(pc.widths) < 2 or pc.widths[0] != 3 or pc.widths[-1] != 3:
+        raise ConfigError(f"problem.policy.widths: the missile policy maps 3 inputs to 3 gains, got {pc.widths}")
+    if pc.kind not in POLICY_KINDS:
+        raise ConfigError(f"problem.policy.kind: expected one of {list(POLICY_KINDS)}, got {pc.kind!r}")
+    if pc.kind == "constant" and not pc.scaling:
+        raise ConfigError("problem.policy.scaling: a constant policy keeps its gains inside [k_lb, k_ub], so it needs scaling = true")
+    dtype = jnp.zeros(()).dtype  # the config layer has chosen float32 or float64
+    try:
+        if pc.kind == "constant":
+            pol = Bounded(Constant(jnp.zeros(len(pc.k_lb), dtype)), pc.k_lb, pc.k_ub)
+        else:
+            net = MLP(pc.widths, pc.activations, seed=seed, init=pc.init, dtype=dtype)
+            inner = Bounded(net, pc.k_lb, pc.k_ub) if pc.scaling else net
+            pol = Normalised(inner, pc.input_scale)
+        return make_problem(
+            "base" if pc.scaling else "unscaled",
+            policy=pol,
+            scenarios=robust_scenarios(scenario_grid(sc.h0, sc.V0, sc.az_cmd, sc.plant_params), sc),
+            regulariser=cc.regulariser,
+            failure_cost=cc.failure_cost,
+            failure_gradient=cc.failure_gradient,
+        )
+    except PolicyError as exc:
+        raise ConfigError(reworded(exc, "problem.policy", {"lower": "k_lb", "upper": "k_ub"}) or f"problem.policy: {exc}") from None
+    except ScenarioError as exc:
+        raise ConfigError(reworded(exc, "problem.scenarios") or f"problem.scenarios: {exc}") from None
+    except ProblemError as exc:
+        raise ConfigError(reworded(exc, "problem.cost") or f"problem: {exc}") from None
+
+

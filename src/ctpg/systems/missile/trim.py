@@ -1,0 +1,194 @@
+"""Operating points of the missile autopilot: trim over ``(h, Mach, alpha)`` for ``ctpg analyse`` (:mod:`ctpg.signoff.margins`).
+
+At altitude ``h``, Mach ``M`` and angle of attack ``alpha`` (speed ``V = M V_s(h)``, flight-path
+angle ``gamma = 0``, so pitch angle ``theta = alpha``), the pitch dynamics are in equilibrium when
+
+.. math::  \\dot\\alpha = 0, \\quad \\dot q = 0, \\quad \\dot\\delta = \\ddot\\delta = 0,
+
+with the fin at its trim deflection ``delta`` and the pitch rate ``q`` of the steady pull-up
+(``q = -(a_z + g)/V``); ``h`` and ``V`` are held frozen (their rates are not zero, but slow).
+The controller is made consistent with that trim: the reference is the trim normal
+acceleration (``a_z_cmd = a_z_ref = a_z``) and the integrator state ``x_int`` is the one whose
+fin command equals the trim fin, ``K_I x_int + K_R q = delta``, with ``K`` the policy's
+gains at the point (so ``dx_int/dt = 0`` too). The unknowns ``(delta, q, x_int)`` solve the
+three residuals ``(dalpha/dt, dq/dt, d delta_dot/dt)`` of the problem's own closed-loop vector
+field, by Newton's method (``optimistix.Newton``, all points at once under ``jax.vmap``);
+the residual left (max abs, in rad/s and rad/s^2) is reported per point, and a point where
+Newton does not converge is flagged, not raised.
+
+The linearisation holds ``h``, ``V``, ``theta`` and the reference model's ``a_z_ref``: the path
+states are slow against the short-period, actuator and autopilot modes; ``theta`` enters only
+through ``gamma`` (at ``gamma = 0`` a decoupled integrator at ``s = 0``), and ``a_z_ref`` is the
+reference model's pole at ``-1/tau_ref``, outside the loop. The loop is broken at the fin command.
+
+LPV autopilot (:mod:`ctpg.systems.missile.lpv`, ``x_c' = A_c x_c + B_c [y; r]``,
+``delta_c = C_c x_c + D_c [y; r]``): a general LPV controller has no integrator that forces
+``a_z = a_z_cmd`` in steady state (its ``A_c`` need not be singular, and even the warm start's
+integrator balances ``a_z_cmd - a_z`` against ``q``), so the command is an unknown too: the
+trim is the ``a_z_cmd`` that *holds* the airframe at ``(h, M, alpha)``. The unknowns
+``(delta, q, x_c, a_z_cmd)`` (``3 + n_xc``) solve the residuals ``(dalpha/dt, dq/dt,
+d delta_dot/dt, f_c)`` (``3 + n_xc``; ``d delta_dot/dt = 0`` at rest is ``u(x_c, y, r) = delta``),
+a square system, by the same Newton iteration; the reported residual covers all of them. The
+reference model's ``a_z_ref`` is part of ``r(t)`` here (not a state): held are ``h``, ``V``, ``theta``.
+The trim command ``a_z_cmd`` is reported per point in ``r``; where the block
+``[[A_c, B_cr], [C_c, D_cr]]`` is singular Newton fails and the point is flagged.
+
+Reference: P. Kidger, optimistix (Newton root finding in JAX).
+"""
+
+from __future__ import annotations
+
+import weakref
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ctpg.model._validation import require
+from ctpg.model.structures import LPV
+from ctpg.signoff.operating_points import OperatingPoints, check_axes, newton
+from ctpg.solve.linearise import AnalysisError
+from ctpg.systems.missile import plant as m
+
+Array = jax.Array
+
+#: Default trim grid, 5 x 15 x 12 = 900 points: altitudes (m), Mach numbers, angles of attack (deg).
+#: Covers and slightly exceeds the training envelope (h 5-8 km; the base schedule's training
+#: simulations span Mach 1.9-2.9 and |alpha| 0-20 deg).
+DEFAULT_GRID = {
+    "h": (4000.0, 5000.0, 6500.0, 8000.0, 9000.0),
+    "mach": tuple(np.round(np.linspace(1.7, 3.1, 15), 6).tolist()),
+    "alpha_deg": tuple(float(a) for a in range(0, 24, 2)),
+}
+HOLD = ("h", "V", "theta", "a_z_ref")
+HOLD_LPV = ("h", "V", "theta")
+UNITS = {"h": "m", "mach": "-", "alpha_deg": "deg"}
+#: Trim tolerance of the Newton iteration (relative and absolute), and its step cap.
+TRIM_RTOL, TRIM_ATOL, TRIM_MAX_STEPS = 1e-10, 1e-10, 64
+
+
+class TrimError(AnalysisError):
+    """A bad trim grid (an empty or non-increasing axis, an unknown axis name)."""
+
+
+def trim(problem: Any, p: Any, h: Array, mach: Array, alpha: Array) -> tuple[Array, Array, Array, Array, Array]:
+    """Trim at the points ``(h, mach, alpha)`` (arrays of one shape, alpha in rad); see the module docstring.
+
+    Returns ``(s, r, residual, converged, steps)``: closed-loop states ``[x; x_c]`` (N, 9), references
+    (N, 1), max abs residual, Newton's success flag and step count, per point. Plant parameters nominal.
+    """
+    plant = problem.plant
+    dtype = problem.p0.dtype
+    p = jnp.asarray(p, dtype)
+    theta = jnp.asarray(problem.parameters.nominal, dtype)
+
+    def state(z: Array, h: Array, V: Array, alpha: Array) -> tuple[Array, Array]:
+        delta, q, x_int = z
+        x = jnp.stack([h, V, alpha, q, alpha, delta, jnp.zeros_like(h)])
+        a_z = plant.aero(x, theta).a_z
+        return jnp.concatenate([x, jnp.stack([x_int, a_z])]), a_z[None]
+
+    def one(p: Array, h: Array, M: Array, alpha: Array) -> tuple[Array, ...]:
+        probe = jnp.stack([h, jnp.ones_like(h), alpha, 0 * h, alpha, 0 * h, 0 * h])
+        V = M * plant.aero(probe, theta).V_s
+
+        def residual(z: Array, args: Any) -> Array:
+            s, r = state(z, h, V, alpha)
+            ds, _ = problem.closed_loop(jnp.zeros((), dtype), s, p, r, theta)
+            return ds[jnp.array([m.X_ALPHA, m.X_Q, m.X_DELTA_DOT])]
+
+        z, res, ok, steps = newton(residual, jnp.zeros(3, dtype), TRIM_RTOL, TRIM_ATOL, TRIM_MAX_STEPS)
+        s, r = state(z, h, V, alpha)
+        return s, r, res, ok, steps
+
+    args = [jnp.asarray(a, dtype).reshape(-1) for a in (h, mach, alpha)]
+    return _compiled(problem, one)(p, *args)
+
+
+def trim_lpv(problem: Any, p: Any, h: Array, mach: Array, alpha: Array) -> tuple[Array, Array, Array, Array, Array]:
+    """Trim of the LPV autopilot at ``(h, mach, alpha)`` (alpha in rad); unknowns ``(delta, q, x_c, a_z_cmd)``,
+    see the module docstring. Returns as :func:`trim` (``s`` is ``(N, 7 + n_xc)``, ``r = [a_z_cmd]``)."""
+    plant = problem.plant
+    dtype = problem.p0.dtype
+    n_xc = problem.structure.n_xc
+    p = jnp.asarray(p, dtype)
+    theta = jnp.asarray(problem.parameters.nominal, dtype)
+    rows = jnp.array([m.X_ALPHA, m.X_Q, m.X_DELTA_DOT])
+
+    def state(z: Array, h: Array, V: Array, alpha: Array) -> tuple[Array, Array]:
+        x = jnp.stack([h, V, alpha, z[1], alpha, z[0], jnp.zeros_like(h)])
+        return jnp.concatenate([x, z[2 : 2 + n_xc]]), z[2 + n_xc :]
+
+    def one_lpv(p: Array, h: Array, M: Array, alpha: Array) -> tuple[Array, ...]:
+        probe = jnp.stack([h, jnp.ones_like(h), alpha, 0 * h, alpha, 0 * h, 0 * h])
+        V = M * plant.aero(probe, theta).V_s
+        az0 = plant.aero(probe.at[m.X_V].set(V), theta).a_z  # the command's first guess: a_z at delta = q = 0
+
+        def residual(z: Array, args: Any) -> Array:
+            s, r = state(z, h, V, alpha)
+            ds, _ = problem.closed_loop(jnp.zeros((), dtype), s, p, r, theta)
+            return jnp.concatenate([ds[rows], ds[problem.n_x :]])
+
+        z0 = jnp.zeros(3 + n_xc, dtype).at[-1].set(az0)
+        z, res, ok, steps = newton(residual, z0, TRIM_RTOL, TRIM_ATOL, TRIM_MAX_STEPS)
+        s, r = state(z, h, V, alpha)
+        return s, r, res, ok, steps
+
+    args = [jnp.asarray(a, dtype).reshape(-1) for a in (h, mach, alpha)]
+    return _compiled(problem, one_lpv)(p, *args)
+
+
+_COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _compiled(problem: Any, one: Any) -> Any:
+    """``jax.jit(jax.vmap(one))`` with ``p`` an argument, compiled once per problem (and step cap)."""
+    key = (one.__qualname__, TRIM_MAX_STEPS)
+    per = _COMPILED.setdefault(problem, {})
+    if key not in per:
+        per[key] = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
+    return per[key]
+
+
+def operating_points(problem: Any, p: Any, grid: Mapping[str, Sequence[float]] | None = None) -> OperatingPoints:
+    """The trimmed grid ``h`` (outer) x ``mach`` x ``alpha_deg`` (inner) as :class:`ctpg.signoff.operating_points.OperatingPoints`.
+
+    ``grid`` may replace any of the axes of :data:`DEFAULT_GRID` (``alpha_deg`` >= 0 in degrees: the
+    policy schedules on ``|alpha|``, and the trim is taken at positive ``alpha``, i.e. negative ``a_z``).
+    Raises :class:`TrimError` for a bad axis.
+    """
+    given = check_axes(grid, tuple(DEFAULT_GRID), TrimError, "trim grid")
+    axes = {k: given.get(k, np.asarray(v, float)) for k, v in DEFAULT_GRID.items()}
+    require(bool(np.all(axes["alpha_deg"] >= 0)), TrimError, "trim grid", "alpha_deg", "must be >= 0 (the policy sees |alpha|)",
+            axes["alpha_deg"].tolist())
+    require(bool(np.all(axes["mach"] > 0)), TrimError, "trim grid", "mach", "must be > 0", axes["mach"].tolist())
+    H, M, A = (g.ravel() for g in np.meshgrid(axes["h"], axes["mach"], axes["alpha_deg"], indexing="ij"))
+    lpv = isinstance(problem.structure, LPV)
+    s, r, res, ok, _ = (trim_lpv if lpv else trim)(problem, p, H, M, np.radians(A))
+    res = np.asarray(res, float)
+    n = len(H)
+    return OperatingPoints(
+        t=np.zeros(n), s=np.asarray(s, float), r=np.asarray(r, float),
+        theta=np.broadcast_to(np.asarray(problem.parameters.nominal), (n, problem.n_theta)),
+        coords={"h": H, "mach": M, "alpha_deg": A}, axes=axes, residual=res,
+        converged=np.asarray(ok, bool), hold=HOLD_LPV if lpv else HOLD, channel=0, map_axes=("alpha_deg", "mach", "h"),
+        inputs_to_coords=_inputs_to_coords, units=UNITS,
+        note=NOTE_LPV if lpv else NOTE,
+    )
+
+
+NOTE = ("Trim at gamma = 0 over (h, Mach, alpha): dalpha/dt = dq/dt = 0, fin at its trim deflection, actuator at rest, "
+        "controller consistent with the trim fin (a_z_cmd = a_z, K_I x_int + K_R q = delta); Newton's method (optimistix). "
+        "Linearised with h, V, theta and a_z_ref held; loop broken at the fin command delta_c.")
+NOTE_LPV = ("Trim at gamma = 0 over (h, Mach, alpha): dalpha/dt = dq/dt = 0, fin at its trim deflection, actuator at rest, "
+            "LPV controller stationary (f_c = 0) with its output equal to the trim fin; unknowns (delta, q, x_c, a_z_cmd), the "
+            "command being the one that holds the trim (the LPV need not integrate a_z_cmd - a_z); Newton's method (optimistix). "
+            "Linearised with h, V, theta held; loop broken at the fin command delta_c.")
+
+
+def _inputs_to_coords(inputs: np.ndarray) -> dict[str, np.ndarray]:
+    """The policy's inputs ``[|alpha|, M, h]`` as the grid's coordinates (alpha in deg)."""
+    inputs = np.asarray(inputs, float)
+    return {"alpha_deg": np.degrees(inputs[:, 0]), "mach": inputs[:, 1], "h": inputs[:, 2]}
