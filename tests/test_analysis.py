@@ -250,6 +250,17 @@ def test_missile_bad_grid_is_named(missile_base, grid, needle):
         operating_points(missile_system.SYSTEM, prob, p, grid)
 
 
+def test_missile_trim_asks_the_structure(missile_base):
+    """The trim is the structure's to say: a structure that is not AbstractTrimmable is refused by name."""
+    from ctpg.model.structures import StaticFeedback
+    from ctpg.systems.missile.trim import TrimError
+
+    prob, p = missile_base
+    other = prob.with_(structure=StaticFeedback(n_gains=1), policy=Constant([0.0]))
+    with pytest.raises(TrimError, match="StaticFeedback does not say how it is stationary.*AbstractTrimmable"):
+        operating_points(missile_system.SYSTEM, other, other.p0, GRID)
+
+
 def test_cli_analyse_refuses_a_problem_without_operating_points(tmp_path, capsys, pendulum):
     from ctpg.cli import main as cli
     from ctpg.runs import config as cfgmod

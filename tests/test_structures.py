@@ -19,6 +19,7 @@ from ctpg.model.structures import (
     PID,
     AbstractObservation,
     AbstractStructure,
+    AbstractTrimmable,
     CompositeAdaptive,
     FilteredDerivative,
     FunctionStructure,
@@ -219,6 +220,7 @@ def _concrete_subclasses(module, base):
 FAMILIES = [
     (ctpg.model.structures, AbstractStructure, {"OpenLoop", "StaticFeedback", "PID", "FunctionStructure", "LPV", "CompositeAdaptive"}),
     (ctpg.model.structures, AbstractObservation, {"FilteredDerivative"}),
+    (ctpg.model.structures, AbstractTrimmable, {"LPV"}),
     (ctpg.solve.gradients, AbstractGradientMethod, {"Interpolating", "Quadrature", "Backsolve", "Direct", "Euler"}),
     (ctpg.model.policies, AbstractPolicy, {"MLP", "Linear", "Bounded", "Normalised", "Constant"}),
     (ctpg.optimise.phases, AbstractPhase, {"Adam", "BFGS"}),
@@ -236,7 +238,7 @@ def test_concrete_classes_are_final_implementations(module, base, expected):
 
 
 def test_three_loop_autopilot_is_a_final_structure():
-    assert issubclass(ThreeLoopAutopilot, AbstractStructure)
+    assert issubclass(ThreeLoopAutopilot, AbstractStructure) and issubclass(ThreeLoopAutopilot, AbstractTrimmable)
     assert not inspect.isabstract(ThreeLoopAutopilot)
     assert overridden_concrete(ThreeLoopAutopilot) == []
 

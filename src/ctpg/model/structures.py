@@ -69,6 +69,37 @@ class AbstractStructure(eqx.Module):
         """``g``: the plant input."""
 
 
+class AbstractTrimmable(eqx.Module):
+    """A structure that knows how to be stationary at a trim point (for frozen-point analysis).
+
+    A system's trim solves for the plant's free trim variables and, beside them, the controller's
+    own unknowns ``z`` (:meth:`trim_guess` gives their start from a guess of the reference ``r``):
+    :meth:`trim_state` makes the controller state and the reference from ``z`` at the plant output
+    ``y``, and :meth:`trim_residual` names the rows of ``f_c`` that must vanish there. The control
+    ``u`` must equal the plant's trim input; the system adds that residual (e.g. the fin at rest).
+    """
+
+    @abc.abstractmethod
+    def trim_guess(self, r: Array) -> Array:
+        """The controller's trim unknowns to start from, given a guess ``r`` of the reference."""
+
+    @abc.abstractmethod
+    def trim_state(self, z: Array, y: Array) -> tuple[Array, Array]:
+        """``(x_c, r)``: the controller state and the reference at the unknowns ``z`` and plant output ``y``."""
+
+    @abc.abstractmethod
+    def trim_residual(self, dxc: Array) -> Array:
+        """The entries of ``f_c = dx_c/dt`` that the trim must bring to zero (the others follow or are slow)."""
+
+    @abc.abstractmethod
+    def trim_held(self) -> tuple[int, ...]:
+        """Controller states (indices into ``x_c``) held frozen in a linearisation at the trim."""
+
+    @abc.abstractmethod
+    def trim_note(self) -> str:
+        """How the controller is made stationary, one clause for a report."""
+
+
 def _no_state(r: Array) -> Array:
     return jnp.zeros((0,), r.dtype)
 
@@ -170,7 +201,7 @@ class FunctionStructure(AbstractStructure):
 
 
 # ------------------------------------------------------------------------ LPV
-class LPV(AbstractStructure):
+class LPV(AbstractStructure, AbstractTrimmable):
     """Linear parameter-varying controller of order ``n_xc`` (paper, Section 3, eq. (9), ``K_LPV``).
 
     .. math::  \\begin{bmatrix} f_c \\\\ g \\end{bmatrix} = \\Pi(K)
@@ -203,6 +234,11 @@ class LPV(AbstractStructure):
         paper's ``pi(y(t); p)``); ``y`` and ``r`` are the plant output and reference.
     xc0_fn:
         initial controller state from ``r`` (default zeros).
+
+    Trim (:class:`AbstractTrimmable`): a general LPV controller has no integrator forcing a tracked
+    output onto its command (``A_c`` need not be singular), so its whole state and the reference are
+    unknowns of the trim, with ``f_c = 0`` as their residuals: the reference found is the one that
+    *holds* the trim point. Nothing of the controller is held in the linearisation.
 
     Raises :class:`StructureError` for sizes below their minimum or a mask of the wrong
     shape or with no free entry.
@@ -293,6 +329,22 @@ class LPV(AbstractStructure):
 
     def control(self, t: Array, xc: Array, y: Array, r: Array, K: Array) -> Array:
         return self._out(t, xc, y, r, K)[self.n_xc :].astype(y.dtype)
+
+    def trim_guess(self, r: Array) -> Array:
+        return jnp.concatenate([jnp.zeros((self.n_xc,), r.dtype), jnp.ravel(r)])
+
+    def trim_state(self, z: Array, y: Array) -> tuple[Array, Array]:
+        return z[: self.n_xc], z[self.n_xc :]
+
+    def trim_residual(self, dxc: Array) -> Array:
+        return dxc
+
+    def trim_held(self) -> tuple[int, ...]:
+        return ()
+
+    def trim_note(self) -> str:
+        return ("LPV controller stationary (f_c = 0) with its output equal to the trim input; its state and the reference are "
+                "unknowns of the trim, the reference being the one that holds the trim (an LPV need not integrate a tracking error)")
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

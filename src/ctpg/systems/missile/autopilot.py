@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from ctpg.model.policies import MLP, Bounded, Constant, Normalised
-from ctpg.model.structures import AbstractStructure
+from ctpg.model.structures import AbstractStructure, AbstractTrimmable
 from ctpg.systems.missile.plant import (
     K_A,
     K_I,
@@ -46,7 +46,7 @@ WIDTHS = (3, 10, 10, 3)
 TAU_REF = 0.2
 
 # ------------------------------------------------------------------- structure
-class ThreeLoopAutopilot(AbstractStructure):
+class ThreeLoopAutopilot(AbstractStructure, AbstractTrimmable):
     """The three-loop autopilot plus the reference model; implements :class:`ctpg.model.problem.Structure`.
 
     ``x_c = [x_int, a_z_ref]`` starting at 0, ``r = [a_z_cmd]``,
@@ -56,6 +56,11 @@ class ThreeLoopAutopilot(AbstractStructure):
         dx_int/dt   = K_A (a_z_cmd - a_z) + q + (a_z_cmd + g cos(gamma)) / V
         da_z_ref/dt = (a_z_cmd - a_z_ref) / tau_ref
         delta_c     = K_I x_int + K_R q
+
+    Trim (:class:`ctpg.model.structures.AbstractTrimmable`): consistent with the trim fin, the command
+    is the trim normal acceleration (``a_z_cmd = a_z_ref = a_z``) and the one unknown is ``x_int``
+    (with ``K_I x_int + K_R q = delta`` the fin is at rest, and then ``dx_int/dt = 0`` too); the
+    reference model's ``a_z_ref`` is held in the linearisation (its pole ``-1/tau_ref`` is outside the loop).
     """
 
     g: float = eqx.field(default=MissileConstants.g, static=True)
@@ -79,6 +84,22 @@ class ThreeLoopAutopilot(AbstractStructure):
     def control(self, t: Array, xc: Array, y: Array, r: Array, K: Array) -> Array:
         delta_c = K[K_I] * xc[XC_INT] + K[K_R] * y[Y_Q]
         return jnp.reshape(delta_c, (1,)).astype(y.dtype)
+
+    def trim_guess(self, r: Array) -> Array:
+        return jnp.zeros((1,), r.dtype)
+
+    def trim_state(self, z: Array, y: Array) -> tuple[Array, Array]:
+        a_z = y[Y_AZ]
+        return jnp.stack([z[0], a_z]), a_z[None]
+
+    def trim_residual(self, dxc: Array) -> Array:
+        return dxc[:0]
+
+    def trim_held(self) -> tuple[int, ...]:
+        return (XC_AZ_REF,)
+
+    def trim_note(self) -> str:
+        return "controller consistent with the trim fin (a_z_cmd = a_z, K_I x_int + K_R q = delta)"
 
 
 def reference_model_az(t: Array | float, a_z_cmd: float, tau_ref: float = TAU_REF) -> Array:

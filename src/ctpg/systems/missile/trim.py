@@ -47,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ctpg.model._validation import require
-from ctpg.model.structures import LPV
+from ctpg.model.structures import AbstractTrimmable
 from ctpg.signoff.operating_points import OperatingPoints, check_axes, newton
 from ctpg.solve.linearise import AnalysisError
 from ctpg.systems.missile import plant as m
@@ -62,8 +62,6 @@ DEFAULT_GRID = {
     "mach": tuple(np.round(np.linspace(1.7, 3.1, 15), 6).tolist()),
     "alpha_deg": tuple(float(a) for a in range(0, 24, 2)),
 }
-HOLD = ("h", "V", "theta", "a_z_ref")
-HOLD_LPV = ("h", "V", "theta")
 UNITS = {"h": "m", "mach": "-", "alpha_deg": "deg"}
 #: Trim tolerance of the Newton iteration (relative and absolute), and its step cap.
 TRIM_RTOL, TRIM_ATOL, TRIM_MAX_STEPS = 1e-10, 1e-10, 64
@@ -76,68 +74,45 @@ class TrimError(AnalysisError):
 def trim(problem: Any, p: Any, h: Array, mach: Array, alpha: Array) -> tuple[Array, Array, Array, Array, Array]:
     """Trim at the points ``(h, mach, alpha)`` (arrays of one shape, alpha in rad); see the module docstring.
 
-    Returns ``(s, r, residual, converged, steps)``: closed-loop states ``[x; x_c]`` (N, 9), references
-    (N, 1), max abs residual, Newton's success flag and step count, per point. Plant parameters nominal.
+    The unknowns are the fin ``delta``, the pitch rate ``q`` and the controller's own
+    (:meth:`ctpg.model.structures.AbstractTrimmable.trim_guess`); the residuals ``(dalpha/dt, dq/dt,
+    d delta_dot/dt)`` and the controller's (:meth:`~ctpg.model.structures.AbstractTrimmable.trim_residual`).
+    Returns ``(s, r, residual, converged, steps)``: closed-loop states ``[x; x_c]``, references, max abs
+    residual, Newton's success flag and step count, per point. Plant parameters nominal.
+    Raises :class:`TrimError` for a structure that cannot be trimmed.
     """
+    structure = problem.structure
+    if not isinstance(structure, AbstractTrimmable):
+        raise TrimError(f"the structure {type(structure).__name__} does not say how it is stationary at a trim point "
+                        "(implement ctpg.model.structures.AbstractTrimmable)")
     plant = problem.plant
     dtype = problem.p0.dtype
-    p = jnp.asarray(p, dtype)
-    theta = jnp.asarray(problem.parameters.nominal, dtype)
-
-    def state(z: Array, h: Array, V: Array, alpha: Array) -> tuple[Array, Array]:
-        delta, q, x_int = z
-        x = jnp.stack([h, V, alpha, q, alpha, delta, jnp.zeros_like(h)])
-        a_z = plant.aero(x, theta).a_z
-        return jnp.concatenate([x, jnp.stack([x_int, a_z])]), a_z[None]
-
-    def one(p: Array, h: Array, M: Array, alpha: Array) -> tuple[Array, ...]:
-        probe = jnp.stack([h, jnp.ones_like(h), alpha, 0 * h, alpha, 0 * h, 0 * h])
-        V = M * plant.aero(probe, theta).V_s
-
-        def residual(z: Array, args: Any) -> Array:
-            s, r = state(z, h, V, alpha)
-            ds, _ = problem.closed_loop(jnp.zeros((), dtype), s, p, r, theta)
-            return ds[jnp.array([m.X_ALPHA, m.X_Q, m.X_DELTA_DOT])]
-
-        z, res, ok, steps = newton(residual, jnp.zeros(3, dtype), TRIM_RTOL, TRIM_ATOL, TRIM_MAX_STEPS)
-        s, r = state(z, h, V, alpha)
-        return s, r, res, ok, steps
-
-    args = [jnp.asarray(a, dtype).reshape(-1) for a in (h, mach, alpha)]
-    return _compiled(problem, one)(p, *args)
-
-
-def trim_lpv(problem: Any, p: Any, h: Array, mach: Array, alpha: Array) -> tuple[Array, Array, Array, Array, Array]:
-    """Trim of the LPV autopilot at ``(h, mach, alpha)`` (alpha in rad); unknowns ``(delta, q, x_c, a_z_cmd)``,
-    see the module docstring. Returns as :func:`trim` (``s`` is ``(N, 7 + n_xc)``, ``r = [a_z_cmd]``)."""
-    plant = problem.plant
-    dtype = problem.p0.dtype
-    n_xc = problem.structure.n_xc
     p = jnp.asarray(p, dtype)
     theta = jnp.asarray(problem.parameters.nominal, dtype)
     rows = jnp.array([m.X_ALPHA, m.X_Q, m.X_DELTA_DOT])
 
     def state(z: Array, h: Array, V: Array, alpha: Array) -> tuple[Array, Array]:
         x = jnp.stack([h, V, alpha, z[1], alpha, z[0], jnp.zeros_like(h)])
-        return jnp.concatenate([x, z[2 : 2 + n_xc]]), z[2 + n_xc :]
+        xc, r = structure.trim_state(z[2:], plant.output(jnp.zeros((), dtype), x, theta))
+        return jnp.concatenate([x, xc]), r
 
-    def one_lpv(p: Array, h: Array, M: Array, alpha: Array) -> tuple[Array, ...]:
+    def one(p: Array, h: Array, M: Array, alpha: Array) -> tuple[Array, ...]:
         probe = jnp.stack([h, jnp.ones_like(h), alpha, 0 * h, alpha, 0 * h, 0 * h])
         V = M * plant.aero(probe, theta).V_s
-        az0 = plant.aero(probe.at[m.X_V].set(V), theta).a_z  # the command's first guess: a_z at delta = q = 0
+        az0 = plant.aero(probe.at[m.X_V].set(V), theta).a_z  # a guess of the command: a_z at delta = q = 0
 
         def residual(z: Array, args: Any) -> Array:
             s, r = state(z, h, V, alpha)
             ds, _ = problem.closed_loop(jnp.zeros((), dtype), s, p, r, theta)
-            return jnp.concatenate([ds[rows], ds[problem.n_x :]])
+            return jnp.concatenate([ds[rows], structure.trim_residual(ds[problem.n_x :])])
 
-        z0 = jnp.zeros(3 + n_xc, dtype).at[-1].set(az0)
+        z0 = jnp.concatenate([jnp.zeros(2, dtype), structure.trim_guess(az0[None])])
         z, res, ok, steps = newton(residual, z0, TRIM_RTOL, TRIM_ATOL, TRIM_MAX_STEPS)
         s, r = state(z, h, V, alpha)
         return s, r, res, ok, steps
 
     args = [jnp.asarray(a, dtype).reshape(-1) for a in (h, mach, alpha)]
-    return _compiled(problem, one_lpv)(p, *args)
+    return _compiled(problem, one)(p, *args)
 
 
 _COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -165,27 +140,20 @@ def operating_points(problem: Any, p: Any, grid: Mapping[str, Sequence[float]] |
             axes["alpha_deg"].tolist())
     require(bool(np.all(axes["mach"] > 0)), TrimError, "trim grid", "mach", "must be > 0", axes["mach"].tolist())
     H, M, A = (g.ravel() for g in np.meshgrid(axes["h"], axes["mach"], axes["alpha_deg"], indexing="ij"))
-    lpv = isinstance(problem.structure, LPV)
-    s, r, res, ok, _ = (trim_lpv if lpv else trim)(problem, p, H, M, np.radians(A))
+    s, r, res, ok, _ = trim(problem, p, H, M, np.radians(A))
+    held = ("h", "V", "theta", *(problem.names.xc[i] for i in problem.structure.trim_held()))
     res = np.asarray(res, float)
     n = len(H)
     return OperatingPoints(
         t=np.zeros(n), s=np.asarray(s, float), r=np.asarray(r, float),
         theta=np.broadcast_to(np.asarray(problem.parameters.nominal), (n, problem.n_theta)),
         coords={"h": H, "mach": M, "alpha_deg": A}, axes=axes, residual=res,
-        converged=np.asarray(ok, bool), hold=HOLD_LPV if lpv else HOLD, channel=0, map_axes=("alpha_deg", "mach", "h"),
+        converged=np.asarray(ok, bool), hold=held, channel=0, map_axes=("alpha_deg", "mach", "h"),
         inputs_to_coords=_inputs_to_coords, units=UNITS,
-        note=NOTE_LPV if lpv else NOTE,
+        note=(f"Trim at gamma = 0 over (h, Mach, alpha): dalpha/dt = dq/dt = 0, fin at its trim deflection, actuator at rest, "
+              f"{problem.structure.trim_note()}; Newton's method (optimistix). Linearised with {', '.join(held[:-1])} and {held[-1]} "
+              "held; loop broken at the fin command delta_c."),
     )
-
-
-NOTE = ("Trim at gamma = 0 over (h, Mach, alpha): dalpha/dt = dq/dt = 0, fin at its trim deflection, actuator at rest, "
-        "controller consistent with the trim fin (a_z_cmd = a_z, K_I x_int + K_R q = delta); Newton's method (optimistix). "
-        "Linearised with h, V, theta and a_z_ref held; loop broken at the fin command delta_c.")
-NOTE_LPV = ("Trim at gamma = 0 over (h, Mach, alpha): dalpha/dt = dq/dt = 0, fin at its trim deflection, actuator at rest, "
-            "LPV controller stationary (f_c = 0) with its output equal to the trim fin; unknowns (delta, q, x_c, a_z_cmd), the "
-            "command being the one that holds the trim (the LPV need not integrate a_z_cmd - a_z); Newton's method (optimistix). "
-            "Linearised with h, V, theta held; loop broken at the fin command delta_c.")
 
 
 def _inputs_to_coords(inputs: np.ndarray) -> dict[str, np.ndarray]:
