@@ -252,13 +252,15 @@ def test_missile_bad_grid_is_named(missile_base, grid, needle):
 
 def test_missile_trim_asks_the_structure(missile_base):
     """The trim is the structure's to say: a structure that is not AbstractTrimmable is refused by name."""
-    from ctpg.model.structures import StaticFeedback
+    from ctpg.model.structures import FunctionStructure
     from ctpg.systems.missile.trim import TrimError
 
     prob, p = missile_base
-    other = prob.with_(structure=StaticFeedback(n_gains=1), policy=Constant([0.0]))
-    with pytest.raises(TrimError, match="StaticFeedback does not say how it is stationary.*AbstractTrimmable"):
-        operating_points(missile_system.SYSTEM, other, other.p0, GRID)
+    st = prob.structure  # the same law, written as plain functions: it does not know its trim
+    same = FunctionStructure(n_xc=2, n_gains=3, policy_inputs_fn=st.policy_inputs, dynamics_fn=st.dynamics, control_fn=st.control,
+                             xc0_fn=st.xc0)
+    with pytest.raises(TrimError, match="FunctionStructure does not say how it is stationary.*AbstractTrimmable"):
+        operating_points(missile_system.SYSTEM, prob.with_(structure=same), p, GRID)
 
 
 def test_cli_analyse_refuses_a_problem_without_operating_points(tmp_path, capsys, pendulum):
