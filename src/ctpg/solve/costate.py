@@ -52,8 +52,10 @@ not an ODE': faster ODE adjoints via seminorms", ICML 2021.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import diffrax as dfx
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import optimistix as optx
@@ -179,6 +181,21 @@ def step_quadrature(problem: Problem, fwd: dfx.Solution, bwd: dfx.Solution, p: A
     return jax.lax.fori_loop(0, n_steps, body, jnp.zeros_like(p))
 
 
+class _BackwardState(eqx.Module):
+    """The carry of :func:`forward_grid_backward`'s loop (as diffrax carries a named ``State``)."""
+
+    k: Array  # the forward step being integrated (from the last down to 0)
+    tau: Array  # where the backward pass is, tau = -t
+    dtau: Array  # the step the controller proposes next
+    lam: Array  # the costate lambda(t)
+    mu: Array  # int (L_p + lambda^T F_p) dt so far
+    solver_state: Any
+    control_state: Any
+    accepted: Array
+    rejected: Array
+    failed: Array
+
+
 def forward_grid_backward(
     problem: Problem,
     fwd: dfx.Solution,
@@ -236,17 +253,17 @@ def forward_grid_backward(
     zero = jnp.zeros((), jnp.int32)
     max_attempts = problem.solver.max_steps
 
-    def body(c: tuple) -> tuple:
-        k, tau, dtau, lam, mu, sstate, cstate, acc, rej, failed = c
+    def body(c: _BackwardState) -> _BackwardState:
+        k, tau, lam, mu = c.k, c.tau, c.lam, c.mu
         tau_end = taus[k]  # the forward grid point ending this forward step
         # the remainder of the forward step in equal parts no longer than the proposal (no slivers)
         rest = tau_end - tau
-        parts = jnp.ceil(jnp.clip(rest / dtau * (1 - 1e-6), 1.0, 1e6))
+        parts = jnp.ceil(jnp.clip(rest / c.dtau * (1 - 1e-6), 1.0, 1e6))
         tau_next = jnp.where(parts == 1, tau_end, tau + rest / parts)
-        lam_c, lam_err, info, sstate_c, _ = solver.step(term, tau, tau_next, lam, k, sstate, False)
+        lam_c, lam_err, info, sstate_c, _ = solver.step(term, tau, tau_next, lam, k, c.solver_state, False)
         lam_err = jnp.where(jnp.isnan(lam_err), jnp.inf, lam_err)
         keep, _, proposal, _, cstate, result = step_control.adapt_step_size(
-            tau, tau_next, lam, lam_c, k, lam_err, error_order, cstate
+            tau, tau_next, lam, lam_c, k, lam_err, error_order, c.control_state
         )
         local = solver.interpolation_cls(t0=tau, t1=tau_next, **info)
         dmu = _gauss_legendre(
@@ -254,28 +271,28 @@ def forward_grid_backward(
         )
         landed = keep & (tau_next == tau_end)
         k_new = jnp.where(landed, k - 1, k)
-        dtau_new = proposal - jnp.where(keep, tau_next, tau)
         keep_ = lambda new, old: jnp.where(keep, new, old)
-        return (
-            k_new,
-            keep_(tau_next, tau),
-            dtau_new,
-            keep_(lam_c, lam),
-            keep_(mu + dmu, mu),
-            jax.tree_util.tree_map(keep_, sstate_c, sstate),
-            cstate,
-            acc + keep,
-            rej + ~keep,
+        return _BackwardState(
+            k=k_new,
+            tau=keep_(tau_next, tau),
+            dtau=proposal - jnp.where(keep, tau_next, tau),
+            lam=keep_(lam_c, lam),
+            mu=keep_(mu + dmu, mu),
+            solver_state=jax.tree_util.tree_map(keep_, sstate_c, c.solver_state),
+            control_state=cstate,
+            accepted=c.accepted + keep,
+            rejected=c.rejected + ~keep,
             # a rejected step whose successor would fall below dtmin (step-size collapse), or
             # the step budget (max_steps attempts) spent before t_0
-            failed | (~keep & (result != dfx.RESULTS.successful)) | ((acc + rej + 1 >= max_attempts) & (k_new >= 0)),
+            failed=c.failed | (~keep & (result != dfx.RESULTS.successful))
+            | ((c.accepted + c.rejected + 1 >= max_attempts) & (k_new >= 0)),
         )
 
-    carry = (n - 1, tau0, tau1 - tau0, lam_f, jnp.zeros_like(p), solver_state, control_state, zero, zero, jnp.zeros((), bool))
-    out = jax.lax.while_loop(lambda c: (c[0] >= 0) & ~c[-1], body, carry)
-    _, _, _, lam0, mu0, _, _, acc, rej, failed = out
-    ok = ~failed & jnp.all(jnp.isfinite(lam0)) & jnp.all(jnp.isfinite(mu0))
-    return mu0, ok, (acc, rej)
+    init = _BackwardState(k=n - 1, tau=tau0, dtau=tau1 - tau0, lam=lam_f, mu=jnp.zeros_like(p), solver_state=solver_state,
+                          control_state=control_state, accepted=zero, rejected=zero, failed=jnp.zeros((), bool))
+    out = jax.lax.while_loop(lambda c: (c.k >= 0) & ~c.failed, body, init)
+    ok = ~out.failed & jnp.all(jnp.isfinite(out.lam)) & jnp.all(jnp.isfinite(out.mu))
+    return out.mu, ok, (out.accepted, out.rejected)
 
 
 def interpolating_backward(
