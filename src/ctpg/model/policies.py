@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import equinox as eqx
 import jax
@@ -59,6 +60,23 @@ class AbstractPolicy(eqx.Module):
     @abc.abstractmethod
     def __call__(self, x: Array) -> Array:
         """The gains at the inputs ``x``."""
+
+    @abc.abstractmethod
+    def to_spec(self) -> dict[str, Any]:
+        """The policy as nested plain data (``ctpg export``): ``{"layer": name, ...}`` with the layer's
+        settings and values (floats as float64 lists), an inner layer under ``"inner"``."""
+
+
+def spec_of(module: Any) -> dict[str, Any]:
+    """``module.to_spec()``, or :class:`PolicyError` for a module that is not a policy of this module's."""
+    if not isinstance(module, AbstractPolicy):
+        raise PolicyError(f"cannot write out a policy of type {type(module).__name__}: export knows the layers of "
+                          "ctpg.model.policies (Normalised, Bounded, MLP, Linear, Constant, nested in any order)")
+    return module.to_spec()
+
+
+def _floats(a: Any) -> list[Any]:
+    return np.asarray(a, float).tolist()
 
 
 class MLP(AbstractPolicy):
@@ -111,6 +129,11 @@ class MLP(AbstractPolicy):
             x = ACTIVATIONS[a](W @ x + b)
         return x
 
+    def to_spec(self) -> dict[str, Any]:
+        return {"layer": "mlp", "sizes": [int(np.shape(self.weights[0])[1])] + [int(np.shape(w)[0]) for w in self.weights],
+                "activations": list(self.activations), "weights": [_floats(w) for w in self.weights],
+                "biases": [_floats(b) for b in self.biases]}
+
 
 class Linear(AbstractPolicy):
     """``K = W x (+ b)``; ``W`` starts at ``W0`` (e.g. a stabilising gain)."""
@@ -128,6 +151,9 @@ class Linear(AbstractPolicy):
     def __call__(self, x: Array) -> Array:
         z = self.W @ x
         return z if self.b is None else z + self.b
+
+    def to_spec(self) -> dict[str, Any]:
+        return {"layer": "linear", "W": _floats(self.W), "b": None if self.b is None else _floats(self.b)}
 
 
 def _check_bounds(lower: Sequence[float], upper: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
@@ -167,6 +193,9 @@ class Bounded(AbstractPolicy):
         hi = jnp.asarray(self.upper, z.dtype)
         return lo + (hi - lo) * jax.nn.sigmoid(z)
 
+    def to_spec(self) -> dict[str, Any]:
+        return {"layer": "bounded", "lower": list(self.lower), "upper": list(self.upper), "inner": spec_of(self.inner)}
+
 
 class Normalised(AbstractPolicy):
     """``inner(x / scale)``: input normalisation by characteristic maxima."""
@@ -183,6 +212,9 @@ class Normalised(AbstractPolicy):
 
     def __call__(self, x: Array) -> Array:
         return self.inner(x / jnp.asarray(self.scale, x.dtype))
+
+    def to_spec(self) -> dict[str, Any]:
+        return {"layer": "normalised", "scale": list(self.scale), "inner": spec_of(self.inner)}
 
 
 class Constant(AbstractPolicy):
@@ -202,6 +234,9 @@ class Constant(AbstractPolicy):
 
     def __call__(self, x: Array) -> Array:
         return self.values.astype(x.dtype)
+
+    def to_spec(self) -> dict[str, Any]:
+        return {"layer": "constant", "values": _floats(self.values)}
 
 
 def flat_layout(policy: eqx.Module) -> list[tuple[str, tuple[int, ...], int, int]]:

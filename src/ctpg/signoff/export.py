@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from ctpg.model.policies import PolicyError, spec_of
 from ctpg.signoff.margins import visited_inputs
 from ctpg.signoff.operating_points import check_axes as _check_axes
 
@@ -50,27 +51,13 @@ class ExportError(ValueError):
 
 # ------------------------------------------------------------------ the policy as data
 def policy_spec(policy: Any) -> dict[str, Any]:
-    """The policy module as nested plain data (see :func:`formula` for what each layer computes).
-
-    Raises :class:`ExportError` for a module that is not one of :mod:`ctpg.model.policies`' own.
-    """
-    from ctpg.model import policies as P
-
-    arr = lambda a: np.asarray(a, float).tolist()
-    if isinstance(policy, P.Normalised):
-        return {"layer": "normalised", "scale": list(policy.scale), "inner": policy_spec(policy.inner)}
-    if isinstance(policy, P.Bounded):
-        return {"layer": "bounded", "lower": list(policy.lower), "upper": list(policy.upper), "inner": policy_spec(policy.inner)}
-    if isinstance(policy, P.MLP):
-        return {"layer": "mlp", "sizes": [int(np.shape(policy.weights[0])[1])] + [int(np.shape(w)[0]) for w in policy.weights],
-                "activations": list(policy.activations), "weights": [arr(w) for w in policy.weights],
-                "biases": [arr(b) for b in policy.biases]}
-    if isinstance(policy, P.Linear):
-        return {"layer": "linear", "W": arr(policy.W), "b": None if policy.b is None else arr(policy.b)}
-    if isinstance(policy, P.Constant):
-        return {"layer": "constant", "values": arr(policy.values)}
-    raise ExportError(f"cannot write out a policy of type {type(policy).__name__}: export knows the layers of ctpg.model.policies "
-                      "(Normalised, Bounded, MLP, Linear, Constant, nested in any order)")
+    """The policy module as nested plain data (:meth:`ctpg.model.policies.AbstractPolicy.to_spec`; see
+    :func:`formula` for what each layer computes). Raises :class:`ExportError` for a module that is not
+    one of :mod:`ctpg.model.policies`' own."""
+    try:
+        return spec_of(policy)
+    except PolicyError as exc:
+        raise ExportError(str(exc)) from None
 
 
 def formula(spec: Mapping[str, Any], x: str = "x", out: str = "K") -> list[str]:
