@@ -45,9 +45,10 @@ import numpy as np
 from ctpg.model._validation import invalid, require, section_from_dict
 from ctpg.model.problem import Problem
 from ctpg.model.scenarios import Scenarios
-from ctpg.signoff.simulation import save_times
+from ctpg.signoff.simulation import save_times, scenario_signals
+from ctpg.solve.compiled import compiled
 from ctpg.solve.ensemble import _over_devices, split_devices
-from ctpg.solve.forward import OK, final_cost, finalise, solve_forward, status_of
+from ctpg.solve.forward import OK, final_cost, finalise, status_of
 from ctpg.solve.results import STATUS_NAMES, finite_or_none
 
 Array = jax.Array
@@ -217,23 +218,14 @@ def _tracked(problem: Problem) -> tuple[tuple[str, int], tuple[str, int]] | None
     return problem.names.find(tr[0].output), problem.names.find(tr[0].command)
 
 
-_COMPILED: list[tuple[Problem, tuple[Any, ...], Callable[..., dict[str, Array]]]] = []
-
-
 def _chunk_function(owner: Problem, problem: Problem, peaks: Sequence[str], chunk: int, ts: np.ndarray) -> Callable[..., dict[str, Array]]:
-    """The jitted, device-sharded simulation of ``chunk`` scenarios of ``problem`` (``owner`` on
-    other scenarios), kept for the last few (owner, settings) so that repeated validations of one
-    controller compile once. The scenarios enter the trace only through a uniform plant-parameter
-    vector (a constant), which is part of the key."""
+    """The jitted, device-sharded simulation of ``chunk`` scenarios of ``problem`` (``owner`` on other
+    scenarios), compiled once per owner and settings (:func:`ctpg.solve.compiled.compiled`), so that
+    repeated validations of one controller compile once. The scenarios enter the trace only through a
+    uniform plant-parameter vector (a constant), which is part of the key."""
     uniform = problem._uniform_theta
-    key = (tuple(peaks), chunk, ts.tobytes(), None if uniform is None else np.asarray(uniform).tobytes())
-    for prob, k, fn in _COMPILED:
-        if prob is owner and k == key:
-            return fn
-    fn = _compile_chunk(problem, peaks, chunk, ts)
-    _COMPILED.append((owner, key, fn))
-    del _COMPILED[:-8]
-    return fn
+    key = ("validation", tuple(peaks), chunk, ts.tobytes(), None if uniform is None else np.asarray(uniform).tobytes())
+    return compiled(owner, key, lambda: _compile_chunk(problem, peaks, chunk, ts))
 
 
 def _compile_chunk(problem: Problem, peaks: Sequence[str], chunk: int, ts: np.ndarray) -> Callable[..., dict[str, Array]]:
@@ -244,11 +236,8 @@ def _compile_chunk(problem: Problem, peaks: Sequence[str], chunk: int, ts: np.nd
     peak_idx = [problem.names.find(s) for s in peaks]
 
     def one(p: Array, x0: Array, r: Array, theta: Array) -> dict[str, Array]:
-        sol = solve_forward(problem, p, x0, r, theta, ts=ts_j)
+        sol, sig, valid = scenario_signals(problem, p, x0, r, theta, ts_j)
         res = finalise(problem, final_cost(problem, sol, r), jnp.zeros((0,), dtype), status_of(sol), sol)
-        zs = sol.ys[:-1]
-        sig = jax.vmap(lambda t, z: problem.signals(t, z[:-1], p, r, theta))(ts_j, zs)
-        valid = jnp.all(jnp.isfinite(zs), axis=1) & (ts_j <= sol.ts[-1])
         out = {"cost": res.cost, "status": res.status, "t_end": res.t_end}
         if tracked is not None:
             (g, i), (gc, ic) = tracked

@@ -2,7 +2,9 @@
 
 Used for plots, CSV export and ``ctpg simulate``. The forward ODE is the one of
 :mod:`ctpg.solve.forward` (same solver, tolerances and validity event); the signals
-(``y``, ``K``, ``u``, ``L``) are re-evaluated at the saved points.
+(``y``, ``K``, ``u``, ``L``) are re-evaluated at the saved points by :func:`scenario_signals`,
+the one per-scenario simulation that Monte-Carlo validation (:mod:`ctpg.signoff.montecarlo`,
+chunked and reduced to metrics) uses too.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ctpg.model.problem import Problem
+from ctpg.solve.compiled import compiled
 from ctpg.solve.forward import final_cost, solve_forward, status_of
 
 Array = jax.Array
@@ -49,6 +52,17 @@ def save_times(problem: Problem) -> np.ndarray:
     return np.linspace(t0, t1, n + 1)
 
 
+def scenario_signals(problem: Problem, p: Array, x0: Array, r: Array, theta: Array, ts: Array) -> tuple[Any, dict[str, Array], Array]:
+    """One scenario simulated: ``(sol, signals, valid)``, the forward solution saved at ``ts`` (and ``t1``), every
+    signal (:meth:`ctpg.model.problem.Problem.signals`) at ``ts``, and where the saved state is defined (finite and
+    before the scenario stopped)."""
+    sol = solve_forward(problem, p, x0, r, theta, ts=ts)
+    zs = sol.ys[:-1]  # saved points; the last row is t1 (SaveAt(t1=True))
+    sig = jax.vmap(lambda t, z: problem.signals(t, z[:-1], p, r, theta))(ts, zs)
+    valid = jnp.all(jnp.isfinite(zs), axis=1) & (ts <= sol.ts[-1])
+    return sol, sig, valid
+
+
 def simulate(problem: Problem, p: Any, *, policy: Any = None, ts: np.ndarray | None = None) -> Trajectories:
     """Simulate every scenario of ``problem`` at parameters ``p`` (or a fixed ``policy`` module)."""
     ts_np = save_times(problem) if ts is None else np.asarray(ts, float)
@@ -59,13 +73,9 @@ def simulate(problem: Problem, p: Any, *, policy: Any = None, ts: np.ndarray | N
     data = prob.scenario_arrays()
     pol_p = prob.p0 if policy is not None or p is None else jnp.asarray(p, dtype)
 
-    @jax.jit
     def run(p: Array, *data: Array) -> dict[str, Array]:
         def one(x0: Array, r: Array, theta: Array) -> dict[str, Array]:
-            sol = solve_forward(prob, p, x0, r, theta, ts=ts_j)
-            zs = sol.ys[:-1]  # saved points; the last row is t1 (SaveAt(t1=True))
-            sig = jax.vmap(lambda t, z: prob.signals(t, z[:-1], p, r, theta))(ts_j, zs)
-            valid = jnp.all(jnp.isfinite(zs), axis=1) & (ts_j <= sol.ts[-1])
+            sol, sig, valid = scenario_signals(prob, p, x0, r, theta, ts_j)
             mask = lambda a: jnp.where(valid.reshape((-1,) + (1,) * (a.ndim - 1)), a, jnp.nan)
             return dict(
                 x=mask(sig["x"]), xc=mask(sig["xc"]), y=mask(sig["y"]), r=mask(sig["r"]),
@@ -75,5 +85,6 @@ def simulate(problem: Problem, p: Any, *, policy: Any = None, ts: np.ndarray | N
 
         return jax.vmap(one)(*data)
 
-    out = {k: np.asarray(v) for k, v in run(pol_p, *data).items()}
+    fn = compiled(prob, ("histories", ts_np.tobytes()), lambda: jax.jit(run))
+    out = {k: np.asarray(v) for k, v in fn(pol_p, *data).items()}
     return Trajectories(t=ts_np, **out)

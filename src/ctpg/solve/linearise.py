@@ -29,7 +29,6 @@ short-period and actuator modes).
 from __future__ import annotations
 
 import dataclasses
-import weakref
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -39,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ctpg.model._validation import invalid, require
+from ctpg.solve.compiled import compiled
 
 Array = jax.Array
 
@@ -204,16 +204,10 @@ def linearise_many(problem: Any, p: Any, t: Any, s: Any, r: Any, theta: Any = No
     return [_build(problem, {k: v[i] for k, v in mats.items()}, kx, kc) for i in range(s.shape[0])]
 
 
-_COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
 def _compiled(problem: Any, scheduled: bool) -> Any:
-    """The vmapped, jitted Jacobians of :func:`_jacobians` for ``problem`` (cached per problem; ``p`` is an argument)."""
-    per = _COMPILED.setdefault(problem, {})
-    if scheduled not in per:
-        fn = lambda p, *a: _jacobians(problem, problem.policy_at(p), scheduled, *a)
-        per[scheduled] = jax.jit(jax.vmap(fn, in_axes=(None, 0, 0, 0, 0)))
-    return per[scheduled]
+    """The vmapped, jitted Jacobians of :func:`_jacobians` for ``problem`` (``p`` is an argument)."""
+    fn = lambda p, *a: _jacobians(problem, problem.policy_at(p), scheduled, *a)
+    return compiled(problem, ("jacobians", scheduled), lambda: jax.jit(jax.vmap(fn, in_axes=(None, 0, 0, 0, 0))))
 
 
 LTI_KINDS = ("plant", "controller", "closed_loop", "loop_at_input", "loop_at_output")

@@ -69,6 +69,7 @@ from ctpg.model.scenarios import Scenarios
 from ctpg.model.signals import SignalNames, Tracking
 from ctpg.model.structures import CompositeAdaptive, FilteredDerivative
 from ctpg.model.system import System
+from ctpg.solve.compiled import compiled
 
 Array = jax.Array
 
@@ -297,7 +298,7 @@ def trim(problem: Problem, p: Array, phi_ref: Array, scale: Array, t: Array, W0:
     ``r`` (the amplitude with ``r(t) = phi_ref``), plant parameters, the max abs residual of the solved equations,
     Newton's success flag.
     """
-    from ctpg.signoff.operating_points import newton
+    from ctpg.signoff.operating_points import newton  # python-control only when an analysis runs
 
     dtype = problem.p0.dtype
     p = jnp.asarray(p, dtype)
@@ -322,7 +323,8 @@ def trim(problem: Problem, p: Array, phi_ref: Array, scale: Array, t: Array, W0:
         return s, r, W, res, ok
 
     args = [jnp.asarray(a, dtype).reshape(-1) for a in (phi_ref, scale, t)]
-    return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))(p, *args)
+    fn = compiled(problem, ("trim", np.asarray(W0).tobytes()), lambda: jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0))))
+    return fn(p, *args)
 
 
 def operating_points(problem: Problem, p: Array, grid: Mapping[str, Sequence[float]] | None = None):

@@ -38,7 +38,6 @@ Reference: P. Kidger, optimistix (Newton root finding in JAX).
 
 from __future__ import annotations
 
-import weakref
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -49,6 +48,7 @@ import numpy as np
 from ctpg.model._validation import require
 from ctpg.model.structures import AbstractTrimmable
 from ctpg.signoff.operating_points import OperatingPoints, check_axes, newton
+from ctpg.solve.compiled import compiled
 from ctpg.solve.linearise import AnalysisError
 from ctpg.systems.missile import plant as m
 
@@ -115,16 +115,9 @@ def trim(problem: Any, p: Any, h: Array, mach: Array, alpha: Array) -> tuple[Arr
     return _compiled(problem, one)(p, *args)
 
 
-_COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
 def _compiled(problem: Any, one: Any) -> Any:
     """``jax.jit(jax.vmap(one))`` with ``p`` an argument, compiled once per problem (and step cap)."""
-    key = (one.__qualname__, TRIM_MAX_STEPS)
-    per = _COMPILED.setdefault(problem, {})
-    if key not in per:
-        per[key] = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
-    return per[key]
+    return compiled(problem, ("trim", TRIM_MAX_STEPS), lambda: jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0))))
 
 
 def operating_points(problem: Any, p: Any, grid: Mapping[str, Sequence[float]] | None = None) -> OperatingPoints:
