@@ -326,6 +326,9 @@ def test_each_case_is_written_with_its_own_operating_points(missile_base, tmp_pa
     write_analysis(result, tmp_path, figures=False, title="two structures")
     text = (tmp_path / "report.md").read_text()
     assert f"learned: {three.points.note}" in text and f"lpv: {other.points.note}" in text and three.points.note != other.points.note
+    one = analyse_cases(cases[:1] * 2, lambda c: operating_points(missile_system.SYSTEM, c.problem, c.p, grid))
+    write_analysis(one, tmp_path / "one", figures=False)
+    assert f"\n{three.points.note}\n" in (tmp_path / "one" / "report.md").read_text()  # one trim: its note once, unlabelled
     head, *rows = (r.split(",") for r in (tmp_path / "margins.csv").read_text().splitlines())
     assert [r[0] for r in rows] == ["learned", "lpv"] and all(len(r) == len(head) for r in rows)
     n_k = len(other.rows[0]["K"])  # the LPV has more gains than the three-loop autopilot: its K columns set the width

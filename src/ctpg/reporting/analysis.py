@@ -135,12 +135,11 @@ def _where(w: Mapping[str, Any] | None, coords: Sequence[str], units: Mapping[st
 def _report(analysis: Analysis, title: str, command: str, figs: Sequence[Path]) -> str:
     """``report.md``: how each case's points were made, the share meeting the reference, the worst points."""
     pts = analysis.first.points
-    notes = []
-    for case in analysis.cases:  # each case's own trim (a compared run may be another structure)
-        if case.points.note and case.points.note not in notes:
-            notes.append(case.points.note)
-    if len(notes) > 1:
-        notes = [f"{c.name}: {c.points.note}" for c in analysis.cases if c.points.note]
+    by_note: dict[str, list[str]] = {}  # each case's own trim (a compared run may be another structure)
+    for case in analysis.cases:
+        if case.points.note:
+            by_note.setdefault(case.points.note, []).append(case.name)
+    notes = list(by_note) if len(by_note) == 1 else [f"{', '.join(names)}: {note}" for note, names in by_note.items()]
     lines = [f"# Frozen-point analysis of {title}", "", *([f"Made with `{command}`.", ""] if command else []),
              *[line for n in notes for line in (n, "")],
              f"Grid: {' x '.join(f'{len(v)} {k}' for k, v in pts.axes.items())} = {len(pts)} points; "
