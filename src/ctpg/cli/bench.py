@@ -1,4 +1,4 @@
-"""``ctpg bench``: time every gradient method on one ensemble, in one process (issue #4).
+"""``ctpg bench``: time every gradient method on one ensemble, in one process.
 
 What is measured, at one parameter vector ``p``:
 

@@ -73,8 +73,8 @@ def _over_devices(per_scenario: Callable[..., ScenarioResult], n: int, devices: 
     The devices may belong to several processes (:mod:`ctpg.solve.distributed`): every process
     passes all the (small) scenario data, each device solves its own rows, and the results
     are gathered onto every device, so every process holds all of them. In one process the
-    results stay where they are (the mean then sums per device first: the arithmetic of the
-    runs recorded in ``docs/results``, kept bit for bit).
+    results stay where they are (the mean then sums per device first; why that order is kept:
+    ``docs/run-notes.md``).
     """
     if len(devices) < 2:
         return per_scenario
