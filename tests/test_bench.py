@@ -81,6 +81,6 @@ def test_rel_error_and_json_nulls():
 
 
 def test_default_method_set():
-    _, _, methods, settings = bench.missile_setup(1)
+    _, _, methods, settings = bench.setup("missile", 1)
     assert list(methods) == ["interpolating", "interpolating-adaptive", *[m for m in METHOD_NAMES if m != "interpolating"]]
     assert settings["n_scenarios"] == 1 and settings["n_params"] == 183

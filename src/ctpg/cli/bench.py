@@ -19,9 +19,10 @@ tolerances rtol 1e-10 / atol 1e-12 (and a larger ``max_steps``). ``g`` is the
 whole ensemble gradient (mean over scenarios plus the regulariser's gradient).
 
 :func:`run_benchmark` works on any :class:`ctpg.model.problem.Problem`; :func:`main`
-is the command: the paper's missile ensemble (config ``base``: 108 scenarios,
-Tsit5, rtol 1e-3, atol 1e-6, 183 parameters, float64) at the Glorot-uniform
-initial point of seed 0 (``experiment.seed`` of the config; biases zero).
+is the command on a built-in problem's default case at its seed-0 initial point
+(``experiment.seed`` of the config), by default the paper's missile ensemble (config
+``base``: 108 scenarios, Tsit5, rtol 1e-3, atol 1e-6, 183 parameters, float64, Glorot-uniform
+weights and zero biases).
 
 Non-finite numbers (e.g. an infinite error against a zero reference) are
 written to the JSON as ``null``.
@@ -241,12 +242,14 @@ def to_json(result: Mapping[str, Any]) -> str:
 
 
 # ------------------------------------------------------------------- command
-def missile_setup(n_scenarios: int | None = None) -> tuple[Problem, np.ndarray, dict[str, GradientMethod], dict[str, Any]]:
-    """The paper's missile problem (config ``base``), its seed-0 Glorot point, the five methods
-    (``interpolating`` twice: on the forward grid and ``grid="adaptive"``), settings."""
+def setup(problem_name: str, n_scenarios: int | None = None, case: str | None = None
+          ) -> tuple[Problem, np.ndarray, dict[str, GradientMethod], dict[str, Any]]:
+    """A built-in problem (its default case unless ``case``; for the missile the paper's ``base``), its
+    seed-0 initial point, the five methods (``interpolating`` twice: on the forward grid and
+    ``grid="adaptive"``), settings."""
     from ctpg.runs import config as cfgmod
 
-    cfg = cfgmod.load("missile", "base")
+    cfg = cfgmod.load(problem_name, case)
     cfg = cfg.replace(experiment={"seed": BENCH_SEED})
     problem = cfgmod.build_problem(cfg)
     n_all = len(problem.scenarios)
@@ -259,9 +262,10 @@ def missile_setup(n_scenarios: int | None = None) -> tuple[Problem, np.ndarray, 
     methods = {"interpolating": methods.pop("interpolating"), "interpolating-adaptive": Interpolating(grid="adaptive"), **methods}
     s = problem.solver
     settings = {
-        "problem": "missile", "case": "base", "n_scenarios": len(problem.scenarios), "n_scenarios_full": n_all,
+        "problem": problem_name, "case": cfg.experiment.case, "n_scenarios": len(problem.scenarios), "n_scenarios_full": n_all,
         "n_params": problem.n_params, "dtype": str(problem.p0.dtype), "seed": BENCH_SEED,
-        "init": cfg.problem["policy"]["init"], "solver": type(s.solver).__name__, "rtol": s.rtol, "atol": s.atol,
+        "init": cfg.problem.get("policy", {}).get("init", "the problem's"), "solver": type(s.solver).__name__,
+        "rtol": s.rtol, "atol": s.atol,
         "max_steps": s.max_steps, "t_span": list(problem.t_span), "euler_dt": cfg.gradient.euler_dt,
     }
     return problem, np.asarray(problem.p0, dtype=float), methods, settings
@@ -272,7 +276,7 @@ def main(args: argparse.Namespace) -> int:
     if args.repeats < 1:
         raise ValueError(f"--repeats must be >= 1, got {args.repeats}")
     started = rundir.meta()
-    problem, p, methods, settings = missile_setup(args.scenarios)
+    problem, p, methods, settings = setup(args.problem, args.scenarios)
     if args.methods:
         unknown = [m for m in args.methods if m not in methods]
         if unknown:
@@ -280,7 +284,7 @@ def main(args: argparse.Namespace) -> int:
         methods = {m: methods[m] for m in methods if m in args.methods}
     settings.update(repeats=args.repeats, warmup=1, timer="time.perf_counter", step_counts="summed over scenarios",
                     reference={"method": "direct", "rtol": REFERENCE_RTOL, "atol": REFERENCE_ATOL, "max_steps": REFERENCE_MAX_STEPS})
-    _stderr(f"bench: missile, {settings['n_scenarios']} scenarios, {settings['n_params']} parameters, {settings['dtype']}, "
+    _stderr(f"bench: {settings['problem']}, {settings['n_scenarios']} scenarios, {settings['n_params']} parameters, {settings['dtype']}, "
             f"{settings['solver']} rtol {settings['rtol']:g} atol {settings['atol']:g}, {args.repeats} repeats")
     t = time.perf_counter()
     result = run_benchmark(problem, p, methods, args.repeats, warmup=1)

@@ -291,9 +291,9 @@ def _common(p: argparse.ArgumentParser, method: bool = True) -> None:
     from ctpg.runs.config import BUILTIN, METHOD_NAMES
 
     p.add_argument("problem", metavar="PROBLEM",
-                   help=f"the problem: a built-in name ({', '.join(BUILTIN)}), package.module:factory, or "
-                   "path/to/file.py:factory (a function taking the config's [problem] table as keyword arguments "
-                   "and returning a ctpg.Problem)")
+                   help=f"the problem: a built-in name ({', '.join(BUILTIN)}), package.module:NAME, or "
+                   "path/to/file.py:NAME, NAME a ctpg.System or a factory (a function taking the config's [problem] "
+                   "table as keyword arguments and returning a ctpg.Problem)")
     p.add_argument("--case", help=f"a built-in problem's preset ({_builtin_help('cases')}; default: the first)")
     p.add_argument("--config", metavar="FILE", help="TOML file merged over the problem's (case's) config")
     p.add_argument("--seed", type=int, help="policy initialisation seed (default: config, 0)")
@@ -303,6 +303,7 @@ def _common(p: argparse.ArgumentParser, method: bool = True) -> None:
 
 
 def parser() -> argparse.ArgumentParser:
+    from ctpg.runs.config import BUILTIN
     from ctpg.solve import distributed
 
     ap = argparse.ArgumentParser(
@@ -406,7 +407,7 @@ def parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("bench", help="time every gradient method on the paper's ensemble")
-    p.add_argument("--problem", choices=["missile"], default="missile")
+    p.add_argument("--problem", choices=list(BUILTIN), default="missile", help="a built-in problem (default: missile)")
     p.add_argument("--repeats", type=int, default=5, metavar="N")
     p.add_argument("--json", metavar="FILE", help="write the results as JSON")
     p.add_argument("--scenarios", type=int, metavar="N", help="use only the first N scenarios (quick check)")
