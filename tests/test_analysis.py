@@ -204,6 +204,7 @@ def missile_base():
 GRID = {"h": [6000.0], "mach": [2.5], "alpha_deg": [0.0, 10.0]}
 
 
+@pytest.mark.slow
 def test_missile_trim_points_are_equilibria_and_margins(missile_base):
     from ctpg.systems import missile as m
 
@@ -279,6 +280,7 @@ def test_cli_analyse_refuses_a_problem_without_operating_points(tmp_path, capsys
     assert "params_best.npy is missing" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_lpv_missile_trim_makes_the_controller_stationary_at_the_trim_fin():
     """The LPV autopilot (docs/examples/lpv_missile params) at h 6000 m, M 2.5, alpha 10 deg: unknowns (delta, q, x_c, a_z_cmd);
     by the LPV's own matrices A_c x_c + B_c w = 0 and C_c x_c + D_c w = delta (w = [a_z/100, q, a_z_cmd/100]) to 1e-9,
@@ -307,6 +309,7 @@ def test_lpv_missile_trim_makes_the_controller_stationary_at_the_trim_fin():
     assert np.max(np.real(lin.closed_loop.poles())) < 0 and mg["gm_db"] > 0 and mg["pm_deg"] > 10.0
 
 
+@pytest.mark.slow
 def test_each_case_is_written_with_its_own_operating_points(missile_base, tmp_path):
     """An LPV run beside a three-loop run: each case keeps its own trim (held states, note, residuals), in the result,
     the CSV and the report (the report once took the last case's points for every case)."""

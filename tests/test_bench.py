@@ -4,6 +4,7 @@ import json
 import math
 
 import numpy as np
+import pytest
 
 from conftest import LQR
 from ctpg.cli import bench
@@ -20,6 +21,7 @@ def _positive(v):
     return isinstance(v, (int, float)) and math.isfinite(v) and v > 0
 
 
+@pytest.mark.slow
 def test_cli_bench_two_missile_scenarios(tmp_path, capsys):
     out = tmp_path / "b.json"
     # two methods keep the test short (every method's gradient is checked in test_gradients.py;
@@ -60,6 +62,7 @@ def test_cli_bench_rejects_bad_scenario_count(capsys):
     assert "--methods: unknown method(s) ['adjoint']; known: interpolating, interpolating-adaptive" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_run_benchmark_on_lqr():
     """run_benchmark on a generic problem (reference: direct at rtol 1e-10)."""
     kw = {k: LQR[k] for k in ("A", "B", "Q", "R", "S", "W0", "x0s")}

@@ -31,6 +31,7 @@ def trained(tmp_path_factory, small_config):
     return trained_run(tmp_path_factory, ["missile", "--config", small_config, "--adam-iters", "4", "--bfgs-iters", "3"])
 
 
+@pytest.mark.slow
 def test_train_writes_every_artefact(trained):
     for name in ARTEFACTS:
         assert (trained / name).stat().st_size > 0, name
@@ -51,6 +52,7 @@ def test_train_writes_every_artefact(trained):
     assert (desc["n_params"], desc["n_scenarios"], desc["names"]["K"]) == (183, 2, ["K_A", "K_I", "K_R"])
 
 
+@pytest.mark.slow
 def test_interrupted_and_resumed_train_has_the_same_history(tmp_path, trained, small_config):
     out = tmp_path / "resumed"
     args = ["train", "missile", "--config", small_config, "--adam-iters", "4", "--bfgs-iters", "3", "--out", str(out), "--no-progress"]
@@ -77,6 +79,7 @@ def test_evaluate_json(capsys, small_config):
     assert 0 < out["J"] - mean_cost < 0.01  # J = mean cost + R(p), R = 1e-4 ||p||^2 is small at Glorot init
 
 
+@pytest.mark.slow
 def test_evaluate_with_trained_params_and_other_method(capsys, trained, small_config):
     assert cli.main(["evaluate", "missile", "--config", small_config, "--params", str(trained), "--method", "direct", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
@@ -109,6 +112,7 @@ def test_simulate_all_scenarios_with_params(capsys, trained, small_config):
     assert out["n_scenarios"] == 2 and all(np.isfinite(s["cost"]) for s in out["per_scenario"])
 
 
+@pytest.mark.slow
 def test_plot_regenerates_figures(trained, capsys):
     for name in FIGURES:
         (trained / "figures" / name).unlink()
@@ -116,6 +120,7 @@ def test_plot_regenerates_figures(trained, capsys):
     assert all((trained / "figures" / n).exists() for n in FIGURES)
 
 
+@pytest.mark.slow
 def test_reproduce_writes_the_table(tmp_path, small_config, capsys):
     rc = cli.main(["reproduce", "--out", str(tmp_path), "--config", small_config, "--adam-iters", "1", "--bfgs-iters", "1",
                    "--no-progress"])
@@ -157,6 +162,7 @@ def test_bad_gains_rejected_by_the_parser(capsys):
     assert exc.value.code == 2 and "--gains must be numbers separated by commas" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_simulate_with_plant_parameters_and_negative_gains(capsys, small_config):
     """--plant-params changes the plant (unnamed factors stay 1); --gains -1,... is a value, not an option."""
     base = ["simulate", "missile", "--config", small_config, "--json"]
@@ -173,6 +179,7 @@ def test_simulate_with_plant_parameters_and_negative_gains(capsys, small_config)
     assert neg["source"]["gains"] == {"K_A": -1.0, "K_I": 0.0, "K_R": 0.0}
 
 
+@pytest.mark.slow
 def test_console_script_is_installed():
     res = subprocess.run([sys.executable, "-m", "ctpg.cli.main", "--help"], capture_output=True, text=True)
     assert res.returncode == 0 and "train" in res.stdout and "reproduce" in res.stdout
@@ -191,6 +198,7 @@ def test_help_lists_every_built_in_problem_case_and_schedule(capsys):
             assert f"{name}: {', '.join(b.schedules)}" in text
 
 
+@pytest.mark.slow
 def test_train_with_a_schedule_and_a_target(tmp_path, capsys, small_config):
     """``--schedule fast`` takes the shipped schedule (recorded in config.toml); a target already
     met at the initial point ends the run there, with the evaluations to it in summary.json."""

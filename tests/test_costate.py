@@ -113,6 +113,7 @@ def lqr_passes(lqr_tight):
 PASSES = ["grid", "steps", "ode", "quadrature", "backsolve"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", PASSES)
 def test_backward_pass_gives_the_closed_form_gradient(lqr_passes, name):
     """For the LQR problem (no regulariser, phi independent of p) dJ_j/dW is exactly the returned

@@ -60,6 +60,7 @@ def launch_two(args, cwd):
     return [(p.returncode, o, e) for p, (o, e) in zip(procs, outs)]
 
 
+@pytest.mark.slow
 def test_two_processes_train_as_one(small_config, tmp_path):
     (rc0, out0, err0), (rc1, out1, err1) = launch_two(
         ["train", "pendulum", "--config", small_config, "--out", str(tmp_path / "two"), "--no-progress", "--no-figures"], tmp_path)

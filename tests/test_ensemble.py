@@ -37,6 +37,7 @@ def with_and_without():
     return blowup_problem([0.2, 2.0, -0.5]), blowup_problem([0.2, -0.5])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["interpolating", "quadrature", "backsolve", "direct", "euler"])
 def test_diverging_scenario_is_cut_off_penalised_and_counted(with_and_without, name):
     full, healthy = with_and_without
@@ -86,6 +87,7 @@ def test_bad_parameters_are_refused(with_and_without):
         ens(np.array([np.nan]))
 
 
+@pytest.mark.slow
 def test_float32_problem_stays_float32_with_x64_enabled():
     from ctpg.systems.linear import lqr_problem
 
@@ -98,6 +100,7 @@ def test_float32_problem_stays_float32_with_x64_enabled():
     np.testing.assert_allclose(np.asarray(r32.grad), np.asarray(r64.grad), rtol=1e-3)
 
 
+@pytest.mark.slow
 def test_partial_failure_gradient_keeps_the_cost_up_to_the_cut_off():
     """failure_gradient="partial": penalty + int_0^t_e L, with that integral's gradient (t_e held)."""
     full = blowup_problem([0.2, 2.0, -0.5], bound=5.0).with_(failure_gradient="partial")
@@ -119,6 +122,7 @@ def test_partial_failure_gradient_keeps_the_cost_up_to_the_cut_off():
         full.with_(failure_gradient="some")
 
 
+@pytest.mark.slow
 def test_scenarios_split_over_two_host_devices_give_the_same_result():
     """In a fresh process with two XLA host devices: sharded == single-device, padding included."""
     import os

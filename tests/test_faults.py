@@ -67,6 +67,7 @@ def wait_for_iteration(proc, out, k, timeout=120.0):
     raise AssertionError("no checkpoint in time")
 
 
+@pytest.mark.slow
 def test_sigkill_mid_run_then_resume_is_bit_identical(tmp_path, small_config, reference):
     k = 25  # inside Adam's 60 iterations, with time to spare before the run ends (BFGS resumes: test_training.py)
     out = tmp_path / "killed"
@@ -82,6 +83,7 @@ def test_sigkill_mid_run_then_resume_is_bit_identical(tmp_path, small_config, re
     assert not (out / ".lock").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_sigterm_and_sigint_checkpoint_and_exit_130(tmp_path, small_config, reference, sig):
     out = tmp_path / "stopped"
@@ -99,6 +101,7 @@ def test_sigterm_and_sigint_checkpoint_and_exit_130(tmp_path, small_config, refe
     assert history(out) == history(reference)
 
 
+@pytest.mark.slow
 def test_resume_refuses_contradicting_flags_and_extends_a_finished_run(tmp_path, capsys, small_config, reference):
     out = tmp_path / "short"
     assert cli.main(["train", "pendulum", "--config", small_config, "--bfgs-iters", "8", "--out", str(out), "--no-progress"]) == 0
@@ -119,6 +122,7 @@ def test_resume_refuses_contradicting_flags_and_extends_a_finished_run(tmp_path,
     assert "--stop-after must be >= 1" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_resume_with_a_phase_turned_off_does_not_crash(tmp_path, small_config):
     """Stopped inside Adam, resumed with --adam-iters 0: Adam is over, BFGS runs from the last iterate."""
     out = tmp_path / "run"
@@ -154,6 +158,7 @@ def test_a_live_owner_locks_the_run_and_corrupt_checkpoints_are_named(tmp_path, 
     assert "no usable checkpoint" in err and "checksum mismatch" in err and "checkpoint.prev.pkl is missing" in err
 
 
+@pytest.mark.slow
 def test_simulate_json_with_failing_scenarios_is_strict_json(capsys, tmp_path):
     """Huge gains make every missile scenario leave the valid region: the JSON still parses, with the
     status named and null where a value does not exist."""

@@ -337,6 +337,7 @@ def test_surface_settings(traj):
 
 
 # ---------------------------------------------------------------- run figures
+@pytest.mark.slow
 def test_run_figures_pendulum(tmp_path):
     from ctpg.systems.pendulum import pendulum_problem
 
@@ -349,6 +350,7 @@ def test_run_figures_pendulum(tmp_path):
         read_png(p)
 
 
+@pytest.mark.slow
 def test_run_figures_skips_surfaces_for_one_input(traj, tmp_path, monkeypatch):
     import ctpg.signoff.simulation
 

@@ -25,6 +25,7 @@ def lqr_exact_grad(W, h=1e-6):
     return np.array([(lqr_exact(W + h * e) - lqr_exact(W - h * e)) / (2 * h) for e in np.eye(W.size)])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ADAPTIVE)
 def test_lqr_cost_and_gradient_match_closed_form(lqr_tight, name):
     res = lqr_tight[name](lqr_tight.problem.p0)
@@ -51,6 +52,7 @@ def test_lqr_gradient_matches_fd_of_own_cost(lqr_tight, name):
         assert g @ d == pytest.approx(fd, rel=1e-8, abs=1e-12)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["interpolating", ADAPTIVE_INTERPOLATING, "quadrature", "direct", "euler"])
 def test_pendulum_gradient_matches_fd_of_own_cost(pendulum_tight, pendulum_p, name):
     ens = pendulum_tight[name]
@@ -71,6 +73,7 @@ def test_pendulum_adjoints_match_direct_tight(pendulum_tight, pendulum_p, name):
     assert np.linalg.norm(g - g_ref) / np.linalg.norm(g_ref) < 1e-9
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["interpolating", ADAPTIVE_INTERPOLATING, "quadrature"])
 def test_adjoints_match_direct_at_default_tolerances(lqr_default, pendulum_default, pendulum_p, name):
     for cache, p in ((lqr_default, lqr_default.problem.p0), (pendulum_default, pendulum_p)):
@@ -90,6 +93,7 @@ def test_per_scenario_results_under_vmap_match_single_scenario(pendulum_tight, p
         np.testing.assert_allclose(np.asarray(one.grad), np.asarray(batched.grad[j]), rtol=1e-9, atol=1e-14)
 
 
+@pytest.mark.slow
 def test_custom_vjp_composes_with_grad_jit_vmap(pendulum_tight, pendulum_p):
     prob = pendulum_tight.problem
     J = scenario_cost(prob, Interpolating())
@@ -122,6 +126,7 @@ def closed_form(prob, W):
     return closed_form_cost(prob.plant.A, prob.plant.B, W, np.eye(2), 0.1 * np.eye(2), np.eye(2), 3.0, [1, 1])
 
 
+@pytest.mark.slow
 def test_backsolve_is_wrong_on_a_stable_loop_and_says_so():
     prob = _fast_stable_problem()
     W = np.asarray(prob.p0).reshape(2, 2)
@@ -152,6 +157,7 @@ def test_unknown_method_is_refused():
         method_class("euler")(dt=0.0)
 
 
+@pytest.mark.slow
 def test_interpolating_mu_in_the_ode_state_matches_the_step_quadrature(pendulum_tight, pendulum_p):
     """Algorithm 1 literally (mu in the backward ODE state) against the adaptive step quadrature."""
     prob = pendulum_tight.problem

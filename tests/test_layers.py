@@ -149,6 +149,7 @@ def test_import_ctpg_is_light():
     assert out.stdout.strip() == "[]"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("script", [TUNE])
 def test_tune_without_a_run_directory_writes_and_imports_nothing_above_it(tmp_path, script):
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True, cwd=tmp_path)

@@ -180,6 +180,7 @@ def test_autopilot_and_cost_equations():
     np.testing.assert_allclose(ms.reference_model_az(0.2, 10.0), 10 * (1 - np.exp(-1)), rtol=1e-14)
 
 
+@pytest.mark.slow
 def test_reference_model_closed_form(problem):
     """a_z_ref(t) = a_z_cmd (1 - exp(-5 t)) along closed-loop simulations."""
     pr = problem.with_(solver=dataclasses.replace(problem.solver, max_steps=20000))
@@ -308,6 +309,7 @@ def test_full_ensemble_cost_at_glorot_init(problem, interp_cost):
     assert steps.max() < problem.solver.max_steps / 4  # observed <= 317
 
 
+@pytest.mark.slow
 def test_interpolating_vs_direct_full_ensemble(problem, interp_cost, interp_grad):
     direct = Ensemble(problem, Direct())(problem.p0)
     assert direct.n_failed == 0 and interp_grad.n_failed == 0
@@ -320,6 +322,7 @@ def test_interpolating_vs_direct_full_ensemble(problem, interp_cost, interp_grad
     assert bwd.max() < problem.solver.max_steps / 4  # observed <= 240 (forward grid, subdivided where needed)
 
 
+@pytest.mark.slow
 def test_interpolating_vs_finite_differences(problem):
     """Directional derivatives on 3 scenarios at rtol 1e-10 against a 4th-order central difference."""
     pr = problem.with_(
@@ -358,6 +361,7 @@ def test_fixed_gains_healthy_and_divergence_penalised(fixed_gain_ensemble):
     np.testing.assert_allclose(float(bad.J), ms.FAILURE_COST + 1e-4 * (1 + 0.05**2 + 1), rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_float32_ensemble_in_a_float32_process():
     """With x64 off (a fresh process), the float32 problem runs in float32 and matches float64."""
     code = textwrap.dedent(
@@ -417,6 +421,7 @@ def test_nominal_cost_and_gradient_unchanged(interp_grad):
     assert float(interp_grad.grad_norm) == pytest.approx(3517.137501090008, rel=1e-4)
 
 
+@pytest.mark.slow
 def test_uncertain_ensemble_cost_matches_single_parameter_runs(problem):
     """A grid over cm_scale is the union of the single-value problems (the vmapped theta path
     against the constant path), and the moment factor changes the cost."""

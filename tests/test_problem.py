@@ -121,6 +121,7 @@ def test_open_loop_and_state_feedback_are_expressible():
     assert prob.n_params == 2
 
 
+@pytest.mark.slow
 def test_time_varying_reference():
     """r(t) = a sin(t) from the scenario's reference parameter a; gradients still agree."""
     from ctpg.model.structures import FunctionStructure
@@ -180,6 +181,7 @@ def test_problem_theta_and_unknown_scenario_parameters():
         pendulum_problem(plant_params={"mass_scale": [-1.0]})
 
 
+@pytest.mark.slow
 def test_gradient_with_plant_parameters_away_from_nominal():
     """dJ/dp with per-scenario theta far from nominal: interpolating against direct and against
     a 4th-order central difference at rtol 1e-10 (the problem's own cost)."""

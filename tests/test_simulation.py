@@ -184,6 +184,7 @@ def pendulum_sims():
     return simulate(with_params, None, ts=PEND_TS), simulate(nominal, None, ts=PEND_TS)
 
 
+@pytest.mark.slow
 def test_nominal_parameter_scenario_matches_the_problem_without_parameters(pendulum_sims):
     """damping_scale 1 is the nominal plant: its history equals the parameter-free problem's (rtol 1e-12)."""
     tr, nominal = pendulum_sims

@@ -404,6 +404,7 @@ def lpv_direct(lpv_problem):
     return p, Ensemble(lpv_problem, Direct(), devices=1)(p)
 
 
+@pytest.mark.slow
 def test_lpv_gradient_matches_direct_and_finite_differences(lpv_problem, lpv_direct):
     """Interpolating against direct (J 1e-7, gradient 1e-5) and a directional difference (1e-5)."""
     from conftest import check_against_direct_and_fd

@@ -38,6 +38,7 @@ def user_run(tmp_path_factory, small_config):
     return trained_run(tmp_path_factory, [SPEC, "--config", small_config])
 
 
+@pytest.mark.slow
 def test_user_problem_trains_from_its_factory_path(user_run):
     summ = json.loads((user_run / "summary.json").read_text())
     assert summ["iterations"] == 8 and summ["finished"] and summ["problem"] == SPEC and summ["case"] == ""
@@ -53,6 +54,7 @@ def test_user_problem_trains_from_its_factory_path(user_run):
         assert (user_run / "figures" / f"{name}.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_user_problem_resumes_with_an_identical_history(tmp_path, user_run, small_config):
     out = tmp_path / "resumed"
     assert cli.main(["train", SPEC, "--config", small_config, "--out", str(out), "--no-progress", "--stop-after", "6"]) == 0
@@ -63,6 +65,7 @@ def test_user_problem_resumes_with_an_identical_history(tmp_path, user_run, smal
     np.testing.assert_array_equal(np.load(out / "params_best.npy"), np.load(user_run / "params_best.npy"))
 
 
+@pytest.mark.slow
 def test_user_problem_evaluates_simulates_and_plots(capsys, user_run, small_config, tmp_path):
     assert cli.main(["evaluate", SPEC, "--config", small_config, "--params", str(user_run), "--json"]) == 0
     ev = json.loads(capsys.readouterr().out)
@@ -101,6 +104,7 @@ def tiny():
     return pendulum_problem(theta0=(0.0,), theta_ref=(0.3, 1.0), T=0.5, rtol=1e-3, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_tune_in_python_with_resume(tmp_path, tiny):
     phases = (ctpg.Adam(iterations=3), ctpg.BFGS(iterations=2))
     full = ctpg.tune(tiny, phases=phases, progress=False, log=lambda s: None)

@@ -139,6 +139,7 @@ def test_bad_inputs_are_named(pendulum, settings):
         val.simulate(pendulum, pendulum.p0, val.sample(pendulum, settings, 2, 0), settings.merged({"peaks": ["nope"]}))
 
 
+@pytest.mark.slow
 def test_cli_validate_json_and_outputs(tmp_path, capsys):
     from ctpg.cli import main as cli
 

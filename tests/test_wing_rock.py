@@ -50,12 +50,14 @@ def small():
     return prob, p, Ensemble(prob, Direct(), devices=1)(p)
 
 
+@pytest.mark.slow
 def test_composite_gradient_matches_direct_and_finite_differences(small):
     """Interpolating against direct (J 1e-9, gradient 1e-5) and a fourth-order directional difference (1e-6)."""
     prob, p, ref = small
     check_against_direct_and_fd(prob, p, ref, j_rtol=1e-9, g_rtol=1e-5, g_atol=1e-9, fd_rtol=1e-6, seed=2)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, rtol", [("backsolve", 1e-4)])
 def test_composite_gradient_other_methods(small, name, rtol):
     """Backsolve agrees with direct to its solve tolerance (quadrature and Euler left out for test time: they
@@ -87,6 +89,7 @@ def test_shipped_cases_build():
     np.testing.assert_allclose(np.asarray(K), [2.0, 1.0], rtol=1e-12)  # both bounded policies start at (lam0, gamma0)
 
 
+@pytest.mark.slow
 def test_frozen_estimate_operating_points_are_equilibria_with_the_jacobian_poles():
     """ctpg analyse on wing rock: at phi_ref = 20 deg, W = 1.5 W_0, t = T/2 (no noise, constant gains) the trim is
     x = x_ref = (phi_ref, 0), theta_hat = W / L_delta, the whole closed-loop rate (theta_hat's included) < 1e-12;
