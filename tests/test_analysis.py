@@ -15,7 +15,7 @@ from ctpg.model.system import System
 from ctpg.reporting.analysis import write_analysis
 from ctpg.signoff.margins import Case, analyse, analyse_cases, margins, worst
 from ctpg.signoff.operating_points import OperatingPoints, operating_points
-from ctpg.solve.linearise import AnalysisError, linearise, to_control
+from ctpg.solve.linearise import AnalysisError, Gains, View, linearise, to_control
 from ctpg.systems import missile as missile_system
 from ctpg.systems import pendulum as pendulum_system
 from ctpg.systems.linear import lqr_problem
@@ -30,21 +30,21 @@ def _loop(k):
 def test_margins_known_answer(k):
     """L = 2k/(s(s+1)(s+2)): phase crossover at sqrt(2) rad/s, gain margin 3/k; PM, w_c, delay margin from L(jw) by numpy."""
     m = margins(_loop(k))
-    assert m["w180_rad_s"] == pytest.approx(math.sqrt(2.0), rel=1e-9)
-    assert m["gm_db"] == pytest.approx(20 * math.log10(3.0 / k), abs=1e-9)
+    assert m.w180_rad_s == pytest.approx(math.sqrt(2.0), rel=1e-9)
+    assert m.gm_db == pytest.approx(20 * math.log10(3.0 / k), abs=1e-9)
     Ljw = lambda w: 2 * k / (1j * w * (1j * w + 1) * (1j * w + 2))
-    wc = m["wc_rad_s"]
+    wc = m.wc_rad_s
     assert abs(Ljw(wc)) == pytest.approx(1.0, abs=1e-9)
     pm = 180.0 + math.degrees(np.angle(Ljw(wc)))
-    assert m["pm_deg"] == pytest.approx(pm, abs=1e-7)
+    assert m.pm_deg == pytest.approx(pm, abs=1e-7)
     if k < 3:  # stable closed loop: the delay that rotates L(j w_c) onto -1
-        assert m["dm_s"] == pytest.approx(math.radians(pm) / wc, rel=1e-9)
+        assert m.dm_s == pytest.approx(math.radians(pm) / wc, rel=1e-9)
 
 
 def test_infinite_margins_are_none_in_json():
     m = margins(control.ss(control.tf([0.5], [1.0, 1.0])))  # |L| < 1 everywhere, phase > -90 deg
-    assert m["gm_db"] is None and m["w180_rad_s"] is None and m["pm_deg"] is None and m["wc_rad_s"] is None
-    assert json.loads(json.dumps(m, allow_nan=False))["gm_db"] is None
+    assert m.gm_db is None and m.w180_rad_s is None and m.pm_deg is None and m.wc_rad_s is None
+    assert json.loads(json.dumps(m.to_json(), allow_nan=False))["gm_db"] is None
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +62,7 @@ def _jacobian_poles(problem, p, s, r):
 
 
 def test_scheduled_closed_loop_poles_are_the_jacobian_eigenvalues(pendulum, pendulum_p):
-    lin = linearise(pendulum, pendulum_p, 0.0, POINT["s"], POINT["r"], gains="scheduled")
+    lin = linearise(pendulum, pendulum_p, 0.0, POINT["s"], POINT["r"], gains=Gains.SCHEDULED)
     want = _jacobian_poles(pendulum, jnp.asarray(pendulum_p), POINT["s"], POINT["r"])
     np.testing.assert_allclose(np.sort_complex(lin.closed_loop.poles()), want, rtol=1e-9, atol=1e-10)
 
@@ -82,7 +82,7 @@ def test_loop_sign_and_frequency_response_of_state_feedback():
     """u = W x on x' = A x + B u: L(s) = -W (sI - A)^-1 B (closed loop 1/(1+L)), closed-loop poles eig(A + B W)."""
     A, B, W = np.array([[0.0, 1.0], [-1.0, -0.5]]), np.array([[0.0], [1.0]]), np.array([[-0.5, -0.3]])
     prob = lqr_problem(A, B, np.eye(2), np.eye(1), np.eye(2), W, np.array([[1.0, 0.0]]))
-    lin = linearise(prob, prob.p0, 0.0, [0.3, -0.2], [0.0], gains="scheduled")
+    lin = linearise(prob, prob.p0, 0.0, [0.3, -0.2], [0.0], gains=Gains.SCHEDULED)
     np.testing.assert_allclose(np.sort_complex(lin.closed_loop.poles()), np.sort_complex(np.linalg.eigvals(A + B @ W)), atol=1e-12)
     L = lin.loop_at_input(0)
     for w in (0.1, 1.0, 7.0):
@@ -97,7 +97,7 @@ def test_multi_input_loop_closes_the_other_channels():
     """Two inputs, u = W x: the loop at input i with the other closed is -[W (sI - A - B S_i W)^-1 B]_ii, S_i = I - e_i e_i^T."""
     A, B, W = np.array([[0.0, 1.0], [-2.0, -0.3]]), np.eye(2), np.array([[-1.0, -0.4], [0.3, -0.8]])
     prob = lqr_problem(A, B, np.eye(2), np.eye(2), np.eye(2), W, np.array([[1.0, 0.0]]))
-    lin = linearise(prob, prob.p0, 0.0, [0.1, 0.2], [0.0], gains="scheduled")
+    lin = linearise(prob, prob.p0, 0.0, [0.1, 0.2], [0.0], gains=Gains.SCHEDULED)
     for ch in (0, 1):
         S = np.eye(2)
         S[ch, ch] = 0.0
@@ -115,8 +115,8 @@ def test_hold_removes_states_and_output_loop(pendulum, pendulum_p):
 
 
 def test_to_control_kinds(pendulum, pendulum_p):
-    P = to_control(pendulum, pendulum_p, 0.0, POINT["s"], POINT["r"], what="plant")
-    T = to_control(pendulum, pendulum_p, 0.0, POINT["s"], POINT["r"], what="closed_loop")
+    P = to_control(pendulum, pendulum_p, 0.0, POINT["s"], POINT["r"], what=View.PLANT)
+    T = to_control(pendulum, pendulum_p, 0.0, POINT["s"], POINT["r"], what=View.CLOSED_LOOP)
     assert (P.ninputs, P.noutputs, P.nstates) == (1, 2, 2) and T.nstates == 3
     resp = control.step_response(T[0, 0], T=np.linspace(0, 1, 11))
     assert np.all(np.isfinite(resp.outputs))
@@ -127,6 +127,7 @@ def test_to_control_kinds(pendulum, pendulum_p):
     (dict(r=np.zeros(2)), "linearise.r"),
     (dict(theta=np.ones(3)), "linearise.theta"),
     (dict(gains="slow"), "linearise.gains"),
+    (dict(gains="scheduled"), "linearise.gains: must be a ctpg.solve.linearise.Gains"),  # a name is not the object
     (dict(hold=("nope",)), "linearise.hold"),
 ])
 def test_bad_linearise_inputs_are_named(pendulum, kwargs, needle):
@@ -134,6 +135,14 @@ def test_bad_linearise_inputs_are_named(pendulum, kwargs, needle):
     opts = {k: args.pop(k) for k in ("gains", "hold") if k in args}
     with pytest.raises(AnalysisError, match=needle):
         linearise(pendulum, pendulum.p0, 0.0, args["s"], args["r"], args["theta"], **opts)
+
+
+def test_to_control_takes_a_view_not_a_name(pendulum, pendulum_p):
+    with pytest.raises(AnalysisError, match="to_control.what: must be a ctpg.solve.linearise.View"):
+        to_control(pendulum, pendulum_p, 0.0, POINT["s"], POINT["r"], what="plant")
+    lin = linearise(pendulum, pendulum_p, 0.0, POINT["s"], POINT["r"])
+    L = to_control(pendulum, pendulum_p, 0.0, POINT["s"], POINT["r"], what=View.LOOP_AT_INPUT)
+    np.testing.assert_allclose(L.poles(), lin.loop_at_input(0).poles(), rtol=1e-12)
 
 
 def test_bad_loop_and_margin_inputs(pendulum):
@@ -221,10 +230,10 @@ def test_missile_trim_points_are_equilibria_and_margins(missile_base):
     rows = analyse(prob, p, pts)
     lin = linearise(prob, p, 0.0, pts.s[1], pts.r[1], hold=pts.hold)
     assert lin.x_names == ("alpha", "q", "delta", "delta_dot") and lin.xc_names == ("x_int",)
-    assert rows[1]["gm_db"] == pytest.approx(margins(lin.loop_at_input(0))["gm_db"], rel=1e-9)
-    np.testing.assert_allclose(rows[1]["K"], np.asarray(prob.policy_at(jnp.asarray(p))(jnp.array([math.radians(10.0), 2.5, 6000.0]))),
+    assert rows[1].margins.gm_db == pytest.approx(margins(lin.loop_at_input(0)).gm_db, rel=1e-9)
+    np.testing.assert_allclose(rows[1].K, np.asarray(prob.policy_at(jnp.asarray(p))(jnp.array([math.radians(10.0), 2.5, 6000.0]))),
                                rtol=1e-12)
-    assert rows[1]["cl_max_real"] < 0 and rows[1]["gm_db"] > 6.0  # the learned schedule at 10 deg: stable, healthy
+    assert rows[1].cl_max_real < 0 and rows[1].margins.gm_db > 6.0  # the learned schedule at 10 deg: stable, healthy
 
 
 def test_missile_trim_failure_is_reported_not_raised(missile_base):
@@ -233,9 +242,10 @@ def test_missile_trim_failure_is_reported_not_raised(missile_base):
     pts = operating_points(missile_system.SYSTEM, prob, p, {"h": [6000.0, 50000.0], "mach": [2.5], "alpha_deg": [10.0]})
     assert pts.converged.tolist() == [True, False]
     rows = analyse(prob, p, pts)
-    assert [r["trim_converged"] for r in rows] == [True, False]
-    assert rows[0]["trim_residual"] < 1e-9 and rows[0]["gm_db"] is not None
-    assert rows[1]["trim_residual"] is None and rows[1]["K"] is None and rows[1]["gm_db"] is None and rows[1]["poles"] == []
+    assert [r.trim_converged for r in rows] == [True, False]
+    assert rows[0].trim_residual < 1e-9 and rows[0].margins.gm_db is not None
+    assert rows[1].trim_residual is None and rows[1].K is None and rows[1].margins.gm_db is None and rows[1].poles == []
+    assert rows[1].to_json()["gm_db"] is None and rows[1].to_json()["K"] is None
     assert worst(rows, ("h",))["n_trim_failed"] == 1
 
 
@@ -306,7 +316,7 @@ def test_lpv_missile_trim_makes_the_controller_stationary_at_the_trim_fin():
     lin = linearise(prob, p, 0.0, s, r, hold=pts.hold)
     assert lin.x_names == ("alpha", "q", "delta", "delta_dot") and lin.xc_names == ("x_c0", "x_c1")
     mg = margins(lin.loop_at_input(0))
-    assert np.max(np.real(lin.closed_loop.poles())) < 0 and mg["gm_db"] > 0 and mg["pm_deg"] > 10.0
+    assert np.max(np.real(lin.closed_loop.poles())) < 0 and mg.gm_db > 0 and mg.pm_deg > 10.0
 
 
 @pytest.mark.slow
@@ -334,7 +344,7 @@ def test_each_case_is_written_with_its_own_operating_points(missile_base, tmp_pa
     assert f"\n{three.points.note}\n" in (tmp_path / "one" / "report.md").read_text()  # one trim: its note once, unlabelled
     head, *rows = (r.split(",") for r in (tmp_path / "margins.csv").read_text().splitlines())
     assert [r[0] for r in rows] == ["learned", "lpv"] and all(len(r) == len(head) for r in rows)
-    n_k = len(other.rows[0]["K"])  # the LPV has more gains than the three-loop autopilot: its K columns set the width
+    n_k = len(other.rows[0].K)  # the LPV has more gains than the three-loop autopilot: its K columns set the width
     assert n_k > 3 and head[4 + n_k - 1] == f"K{n_k - 1}" and rows[0][4 + 3] == ""
     for row, case in zip(rows, result.cases):
-        assert float(row[head.index("gm_db")]) == pytest.approx(case.rows[0]["gm_db"], rel=1e-12)
+        assert float(row[head.index("gm_db")]) == pytest.approx(case.rows[0].margins.gm_db, rel=1e-12)

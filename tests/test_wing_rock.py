@@ -119,7 +119,7 @@ def test_frozen_estimate_operating_points_are_equilibria_with_the_jacobian_poles
     J = np.asarray(jax.jacfwd(f)(jnp.asarray(s)))[np.ix_(kept, kept)]
     lin = linearise(prob, prob.p0, t, s, r, W, hold=pts.hold)
     np.testing.assert_allclose(np.sort_complex(lin.closed_loop.poles()), np.sort_complex(np.linalg.eigvals(J)), rtol=1e-9, atol=1e-10)
-    assert np.max(np.real(lin.closed_loop.poles())) < 0 and margins(lin.loop_at_input(0))["pm_deg"] > 30.0
+    assert np.max(np.real(lin.closed_loop.poles())) < 0 and margins(lin.loop_at_input(0)).pm_deg > 30.0
     with pytest.raises(WingRockTrimError, match="grid.scale: must be > 0"):
         operating_points(wing_rock.SYSTEM, prob, prob.p0, {"scale": [0.0, 1.0]})
     with pytest.raises(WingRockTrimError, match="grid.scale: the problem's scenarios share one W"):

@@ -37,14 +37,14 @@ def _csv(analysis: Analysis) -> str:
     """One row per case and point: the point's coordinates, the gains, margins and poles (blank: infinite)."""
     buf = io.StringIO()
     coords = tuple(analysis.first.points.coords)
-    n_k = max((len(r["K"]) for c in analysis.cases for r in c.rows if r["K"] is not None), default=0)  # cases may differ
+    n_k = max((len(r.K) for c in analysis.cases for r in c.rows if r.K is not None), default=0)  # cases may differ
     w = csv.writer(buf)
     w.writerow(["policy", *coords, *[f"K{i}" for i in range(n_k)], *CSV_KEYS])
     for case in analysis.cases:
         for r in case.rows:
-            K = list(r["K"] or [])
-            w.writerow([case.name, *[r.get(c, "") for c in coords], *K, *[""] * (n_k - len(K)),
-                        *["" if r[k] is None else r[k] for k in CSV_KEYS]])
+            K = list(r.K or [])
+            w.writerow([case.name, *[r.coords.get(c, "") for c in coords], *K, *[""] * (n_k - len(K)),
+                        *["" if r.value(k) is None else r.value(k) for k in CSV_KEYS]])
     return buf.getvalue()
 
 
@@ -60,7 +60,7 @@ def _figures(analysis: Analysis, out: Path) -> list[Path]:
         ax_x, ax_y, ax_p = pts.map_axes
         xs, ys, panels = pts.axes[ax_x], pts.axes[ax_y], pts.axes[ax_p]
         unit = lambda a, pts=pts: f" [{pts.units[a]}]" if pts.units.get(a, "-") != "-" else ""
-        c = {a: np.array([r[a] for r in rows]) for a in pts.map_axes}
+        c = {a: np.array([r.coords[a] for r in rows]) for a in pts.map_axes}
         fig = new_figure((3.1 * len(panels) + 1.2, 6.0))
         axs = fig.subplots(2, len(panels), squeeze=False, sharex=True, sharey=True)
         for k, (key, label, ref, vmax) in enumerate((("gm_db", "gain margin [dB]", GM_REF_DB, 30.0),
@@ -70,8 +70,8 @@ def _figures(analysis: Analysis, out: Path) -> list[Path]:
                 Z = np.full((len(ys), len(xs)), np.nan)
                 for r, xv, yv, pp in zip(rows, c[ax_x], c[ax_y], c[ax_p]):
                     if pp == pv:
-                        v = r[key]
-                        unstable = r["cl_max_real"] is None or r["cl_max_real"] >= 0
+                        v = r.value(key)
+                        unstable = not r.stable
                         Z[np.searchsorted(ys, yv), np.searchsorted(xs, xv)] = -np.inf if unstable else (vmax if v is None else v)
                 Zm = np.ma.masked_invalid(Z)
                 im = ax.pcolormesh(xs, ys, np.clip(Zm, -vmax / 3, vmax), shading="nearest", cmap="RdYlGn", vmin=-vmax / 3, vmax=vmax)
@@ -105,7 +105,7 @@ def _figures(analysis: Analysis, out: Path) -> list[Path]:
 
         fig = new_figure((7.5, 5.0))
         ax = fig.subplots()
-        poles = [(np.array(r["poles"]), r[ax_y]) for r in rows]
+        poles = [(np.array(r.poles), r.coords[ax_y]) for r in rows]
         P = np.concatenate([pz for pz, _ in poles])
         col = np.concatenate([np.full(len(pz), v) for pz, v in poles])
         sc = ax.scatter(P[:, 0], P[:, 1], c=col, s=6, cmap="viridis")
@@ -155,7 +155,7 @@ def _report(analysis: Analysis, title: str, command: str, figs: Sequence[Path]) 
         name, w, we = case.name, case.worst, case.worst_in_envelope
         v = lambda d, k: "-" if d is None or d.get(k) is None else _fmt(d[k]["value"])
         share = lambda d: "-" if d["share_meeting_reference"] is None else f"{100 * d['share_meeting_reference']:.0f}% of {d['n_points']}"
-        res = [r["trim_residual"] for r in case.rows if r["trim_residual"] is not None]
+        res = [r.trim_residual for r in case.rows if r.trim_residual is not None]
         lines.append(f"| {name} | {share(w)} | {share(we)} | {w['n_unstable']} | {v(w, 'gm_db')} ({v(we, 'gm_db')}) | "
                      f"{v(w, 'pm_deg')} ({v(we, 'pm_deg')}) | {v(w, 'dm_s')} ({v(we, 'dm_s')}) | {w['n_trim_failed']} | "
                      f"{max(res) if res else float('nan'):.1e} |")

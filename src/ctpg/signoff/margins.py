@@ -26,10 +26,63 @@ import numpy as np
 
 from ctpg.model._validation import invalid, require
 from ctpg.signoff.operating_points import OperatingPoints
-from ctpg.solve.linearise import AnalysisError, linearise_many
+from ctpg.solve.linearise import AnalysisError, Gains, linearise_many
 
-#: The keys of :func:`margins` (None where the margin is infinite or undefined).
+#: The fields of :class:`LoopMargins` (None where the margin is infinite or undefined).
 MARGIN_KEYS = ("gm_db", "pm_deg", "dm_s", "sm", "wc_rad_s", "w180_rad_s")
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopMargins:
+    """Classical margins of one loop (:func:`margins`); None where a margin is infinite (no crossover)."""
+
+    gm_db: float | None = None
+    pm_deg: float | None = None
+    dm_s: float | None = None
+    sm: float | None = None
+    wc_rad_s: float | None = None
+    w180_rad_s: float | None = None
+
+    def to_json(self) -> dict[str, float | None]:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass
+class FrozenPoint:
+    """One operating point analysed (:func:`analyse`): its coordinates, the gains ``K`` there, the
+    :class:`LoopMargins` of the loop broken at the plant input, the closed-loop poles (``cl_max_real``:
+    the largest real part; ``zeta_dom``/``wn_dom``: damping and natural frequency of the dominant complex
+    pair) and the trim's residual. A point whose trim failed has ``K``, margins and poles empty (None)."""
+
+    coords: dict[str, float]
+    K: list[float] | None
+    margins: LoopMargins
+    cl_max_real: float | None
+    zeta_dom: float | None
+    wn_dom: float | None
+    poles: list[list[float]]
+    trim_residual: float | None
+    trim_converged: bool
+    in_envelope: bool = False
+
+    @property
+    def stable(self) -> bool:
+        """The frozen closed loop is stable (every pole in the open left half-plane)."""
+        return self.cl_max_real is not None and self.cl_max_real < 0
+
+    def value(self, key: str) -> Any:
+        """A column of ``margins.csv`` by name: a coordinate, a margin or one of this point's fields."""
+        if key in self.coords:
+            return self.coords[key]
+        if key in MARGIN_KEYS:
+            return getattr(self.margins, key)
+        return getattr(self, key)
+
+    def to_json(self) -> dict[str, Any]:
+        """The point as ``analysis.json`` writes it (coordinates first, then ``K``, margins, poles, trim)."""
+        return {**self.coords, "K": self.K, **self.margins.to_json(), "cl_max_real": self.cl_max_real, "zeta_dom": self.zeta_dom,
+                "wn_dom": self.wn_dom, "poles": self.poles, "trim_residual": self.trim_residual,
+                "trim_converged": self.trim_converged, "in_envelope": self.in_envelope}
 
 
 def _finite(v: float) -> float | None:
@@ -37,7 +90,7 @@ def _finite(v: float) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def margins(L: Any) -> dict[str, float | None]:
+def margins(L: Any) -> LoopMargins:
     """Classical margins of the SISO loop ``L`` (closed loop ``1/(1 + L)``), by ``control.stability_margins``.
 
     Returns ``gm_db`` (gain margin, dB; the crossover whose margin is closest to 0 dB, as
@@ -47,7 +100,7 @@ def margins(L: Any) -> dict[str, float | None]:
     margin: least distance of the Nyquist
     curve to -1), ``wc_rad_s`` and ``w180_rad_s`` (the crossover frequencies of ``pm_deg``
     and ``gm_db``). A margin that is infinite (no crossover) is ``None``, as is its frequency.
-    Raises :class:`AnalysisError` for a loop that is not SISO.
+    Returns a :class:`LoopMargins`. Raises :class:`AnalysisError` for a loop that is not SISO.
     """
     if not isinstance(L, control.LTI):
         raise invalid(AnalysisError, "margins", "L", "must be a python-control LTI system", type(L).__name__)
@@ -69,7 +122,7 @@ def margins(L: Any) -> dict[str, float | None]:
         out["dm_s"] = _finite(max(0.0, float(np.min(dm)))) if stable else 0.0
     sm = np.atleast_1d(np.asarray(sm, float))
     out["sm"] = _finite(np.min(sm)) if sm.size else None
-    return out
+    return LoopMargins(**out)
 
 
 def pole_summary(poles: np.ndarray) -> dict[str, float | None]:
@@ -85,32 +138,28 @@ def pole_summary(poles: np.ndarray) -> dict[str, float | None]:
     return out
 
 
-def analyse(problem: Any, p: Any, points: OperatingPoints, *, gains: str = "frozen") -> list[dict[str, Any]]:
-    """Every point of ``points``: its coordinates, gains, trim residual, closed-loop pole summary
-    (:func:`pole_summary`, and the poles) and the :func:`margins` of the loop broken at the plant input
-    ``points.channel``. One row (a dict, JSON-able: infinite margins are None) per point; a point whose trim
-    did not converge keeps its coordinates and residual, with ``K``, margins and poles empty (None)."""
+def analyse(problem: Any, p: Any, points: OperatingPoints, *, gains: Gains = Gains.FROZEN) -> list[FrozenPoint]:
+    """Every point of ``points`` as a :class:`FrozenPoint`: its coordinates, gains, trim residual,
+    closed-loop pole summary (:func:`pole_summary`, and the poles) and the :func:`margins` of the loop
+    broken at the plant input ``points.channel``; a point whose trim did not converge keeps its
+    coordinates and residual, with ``K``, margins and poles empty."""
     ok = np.asarray(points.converged, bool) & np.all(np.isfinite(points.s), axis=1)
     good = np.nonzero(ok)[0]
     lins = dict(zip(good, linearise_many(problem, p, points.t[good], points.s[good], points.r[good], points.theta[good],
                                          gains=gains, hold=points.hold))) if good.size else {}
-    rows = []
+    out = []
     for i in range(len(points)):
-        row: dict[str, Any] = {k: float(v[i]) for k, v in points.coords.items()}
         lin = lins.get(i)
         if lin is None:  # trim failed: reported with its residual, not analysed
-            row.update({"K": None, **dict.fromkeys(MARGIN_KEYS), **pole_summary(np.zeros(0)), "poles": []})
+            K, mg, poles = None, LoopMargins(), np.zeros(0)
         else:
-            poles = lin.closed_loop.poles()
-            row["K"] = [float(k) for k in lin.K]
-            row.update(margins(lin.loop_at_input(points.channel)))
-            row.update(pole_summary(poles))
-            row["poles"] = [[float(z.real), float(z.imag)] for z in sorted(poles, key=lambda z: (-z.real, z.imag))]
+            K, mg, poles = [float(k) for k in lin.K], margins(lin.loop_at_input(points.channel)), lin.closed_loop.poles()
         res = float(points.residual[i])
-        row["trim_residual"] = res if math.isfinite(res) else None
-        row["trim_converged"] = bool(points.converged[i])
-        rows.append(row)
-    return rows
+        out.append(FrozenPoint(
+            coords={k: float(v[i]) for k, v in points.coords.items()}, K=K, margins=mg, **pole_summary(poles),
+            poles=[[float(z.real), float(z.imag)] for z in sorted(poles, key=lambda z: (-z.real, z.imag))],
+            trim_residual=res if math.isfinite(res) else None, trim_converged=bool(points.converged[i])))
+    return out
 
 
 #: Reference line of the report (shown, not enforced): the usual classical requirement.
@@ -183,30 +232,29 @@ def training_envelope(problem: Any, p: Any, points: OperatingPoints) -> Envelope
     return Envelope(points.map_axes, np.stack([np.asarray(c[a], float) for a in points.map_axes], 1))
 
 
-def _meets(row: Mapping[str, Any]) -> bool:
-    gm, pm = row["gm_db"], row["pm_deg"]
-    stable = row["cl_max_real"] is not None and row["cl_max_real"] < 0
-    return stable and (gm is None or gm >= GM_REF_DB) and (pm is None or pm >= PM_REF_DEG)
+def _meets(pt: FrozenPoint) -> bool:
+    gm, pm = pt.margins.gm_db, pt.margins.pm_deg
+    return pt.stable and (gm is None or gm >= GM_REF_DB) and (pm is None or pm >= PM_REF_DEG)
 
 
-def worst(rows: Sequence[Mapping[str, Any]], coords: Sequence[str]) -> dict[str, Any]:
+def worst(rows: Sequence[FrozenPoint], coords: Sequence[str]) -> dict[str, Any]:
     """The worst point per measure (smallest GM, PM, delay margin among the points with a stable closed loop;
     largest closed-loop real part among all) with its coordinates, and the share of points meeting GM >= 6 dB,
     PM >= 30 deg with a stable closed loop."""
     out: dict[str, Any] = {}
-    stable = [r["cl_max_real"] is not None and r["cl_max_real"] < 0 for r in rows]
     for key, sign in (("gm_db", 1), ("pm_deg", 1), ("dm_s", 1), ("cl_max_real", -1)):
         # margins of an unstable frozen loop mean nothing: they are taken over the stable points
-        vals = [(sign * r[key], i) for i, r in enumerate(rows) if r[key] is not None and (stable[i] or key == "cl_max_real")]
+        vals = [(sign * r.value(key), i) for i, r in enumerate(rows)
+                if r.value(key) is not None and (r.stable or key == "cl_max_real")]
         if vals:
             i = min(vals)[1]
-            out[key] = {"value": rows[i][key], **{c: rows[i][c] for c in coords}, "K": rows[i]["K"]}
+            out[key] = {"value": rows[i].value(key), **{c: rows[i].coords[c] for c in coords}, "K": rows[i].K}
         else:
             out[key] = None
     out["share_meeting_reference"] = float(np.mean([_meets(r) for r in rows])) if rows else None
     out["n_points"] = len(rows)
-    out["n_unstable"] = int(sum(1 for r in rows if r["cl_max_real"] is not None and r["cl_max_real"] >= 0))
-    out["n_trim_failed"] = int(sum(1 for r in rows if not r["trim_converged"]))
+    out["n_unstable"] = int(sum(1 for r in rows if r.cl_max_real is not None and r.cl_max_real >= 0))
+    out["n_trim_failed"] = int(sum(1 for r in rows if not r.trim_converged))
     return out
 
 
@@ -228,14 +276,14 @@ class CaseAnalysis:
     name: str
     source: str
     points: OperatingPoints
-    rows: list[dict[str, Any]]
+    rows: list[FrozenPoint]
     worst: dict[str, Any]
     worst_in_envelope: dict[str, Any]
     timing_s: dict[str, Any]
 
     def to_json(self) -> dict[str, Any]:
-        return {"source": self.source, "points": self.rows, "worst": self.worst, "worst_in_envelope": self.worst_in_envelope,
-                "timing_s": self.timing_s}
+        return {"source": self.source, "points": [r.to_json() for r in self.rows], "worst": self.worst,
+                "worst_in_envelope": self.worst_in_envelope, "timing_s": self.timing_s}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -252,7 +300,8 @@ class Analysis:
 
     def to_json(self) -> dict[str, Any]:
         """``analysis.json``: ``cases`` by name, and the first case's ``points`` and ``worst``."""
-        return {"cases": {c.name: c.to_json() for c in self.cases}, "points": self.first.rows, "worst": self.first.worst}
+        cases = {c.name: c.to_json() for c in self.cases}
+        return {"cases": cases, "points": cases[self.first.name]["points"], "worst": self.first.worst}
 
 
 def analyse_cases(cases: Sequence[Case], operating_points: Callable[[Case], OperatingPoints], *,
@@ -273,10 +322,10 @@ def analyse_cases(cases: Sequence[Case], operating_points: Callable[[Case], Oper
             envelope = training_envelope(case.problem, case.p, pts)
         inside = envelope.contains(pts.coords) if envelope is not None else np.zeros(len(pts), bool)
         for r, ok in zip(rows, inside):
-            r["in_envelope"] = bool(ok)
+            r.in_envelope = bool(ok)
         coords = tuple(pts.coords)
         done.append(CaseAnalysis(case.name, case.source, pts, rows, worst(rows, coords),
-                                 worst([r for r in rows if r["in_envelope"]], coords),
+                                 worst([r for r in rows if r.in_envelope], coords),
                                  {"operating_points": t1 - t0, "linearise_and_margins": t2 - t1, "n_points": len(rows)}))
         if on_case is not None:
             on_case(done[-1])

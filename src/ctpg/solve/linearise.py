@@ -13,8 +13,8 @@ At the point, with ``y_0 = h(t, x)``, ``K_0 = pi(inputs(t, x_c, y_0, r))``,
     plant       dx = A dx + B du,         dy = C dx                  (A = df/dx, B = df/du, C = dh/dx)
     controller  dx_c = A_c dx_c + B_c dy,  du = C_c dx_c + D_c dy    (A_c = df_c/dx_c, B_c = df_c/dy, ...)
 
-``gains="frozen"`` (default) holds ``K = K_0``: the classical frozen-point analysis of a
-gain schedule. ``gains="scheduled"`` also differentiates ``K`` through the scheduling
+``gains=Gains.FROZEN`` (default) holds ``K = K_0``: the classical frozen-point analysis of a
+gain schedule. ``gains=Gains.SCHEDULED`` also differentiates ``K`` through the scheduling
 variables, so the closed loop is exactly the Jacobian of :meth:`ctpg.model.problem.Problem.closed_loop`
 (and a structure whose policy *is* the control law, :class:`ctpg.model.structures.StaticFeedback`,
 has a meaningful loop). The controller maps ``y`` to ``u`` with a plus sign (``u = C(s) y``);
@@ -29,6 +29,7 @@ short-period and actuator modes).
 from __future__ import annotations
 
 import dataclasses
+import enum
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -42,7 +43,27 @@ from ctpg.solve.compiled import compiled
 
 Array = jax.Array
 
-GAINS_MODES = ("frozen", "scheduled")
+
+
+class Gains(enum.Enum):
+    """How the gains enter a linearisation."""
+
+    #: ``K`` held at the policy's value at the point (frozen-point analysis of a schedule)
+    FROZEN = "frozen"
+    #: ``K`` differentiated through its scheduling variables (the exact Jacobian of the closed loop)
+    SCHEDULED = "scheduled"
+
+
+class View(enum.Enum):
+    """Which linear system :func:`to_control` returns (:class:`Linearisation`'s views)."""
+
+    PLANT = "plant"
+    CONTROLLER = "controller"
+    CLOSED_LOOP = "closed_loop"
+    #: broken at a plant input
+    LOOP_AT_INPUT = "loop_at_input"
+    #: broken at a plant output
+    LOOP_AT_OUTPUT = "loop_at_output"
 
 
 class AnalysisError(ValueError):
@@ -161,9 +182,10 @@ def _points(problem: Any, t: Any, s: Any, r: Any, theta: Any) -> tuple[Array, ..
     return tuple(jnp.asarray(a, dtype) for a in (t, s, r, theta))
 
 
-def _check_gains(gains: str) -> bool:
-    require(gains in GAINS_MODES, AnalysisError, "linearise", "gains", f"must be one of {', '.join(GAINS_MODES)}", gains)
-    return gains == "scheduled"
+def _check_gains(gains: Gains) -> bool:
+    require(isinstance(gains, Gains), AnalysisError, "linearise", "gains",
+            "must be a ctpg.solve.linearise.Gains (Gains.FROZEN or Gains.SCHEDULED)", gains)
+    return gains is Gains.SCHEDULED
 
 
 def _build(problem: Any, mats: Mapping[str, np.ndarray], kx: np.ndarray, kc: np.ndarray) -> Linearisation:
@@ -176,19 +198,19 @@ def _build(problem: Any, mats: Mapping[str, np.ndarray], kx: np.ndarray, kc: np.
                          tuple(nm.x[i] for i in kx), tuple(nm.xc[i] for i in kc))
 
 
-def linearise(problem: Any, p: Any, t: float, s: Any, r: Any, theta: Any = None, *, gains: str = "frozen",
+def linearise(problem: Any, p: Any, t: float, s: Any, r: Any, theta: Any = None, *, gains: Gains = Gains.FROZEN,
               hold: Sequence[str | int] = ()) -> Linearisation:
     """Linearise ``problem`` with flat parameters ``p`` at the point ``(t, s = [x; x_c], r)``.
 
-    Arguments: ``theta`` the plant parameters (default: nominal); ``gains`` ``"frozen"`` (K held
-    at the policy's value at the point) or ``"scheduled"`` (K varies with its scheduling variables);
+    Arguments: ``theta`` the plant parameters (default: nominal); ``gains`` :class:`Gains` (``FROZEN``:
+    K held at the policy's value at the point; ``SCHEDULED``: K varies with its scheduling variables);
     ``hold`` names (or indices into ``s``) of states held frozen, removed from the linear model.
     Returns a :class:`Linearisation`. Raises :class:`AnalysisError` naming a wrong-sized argument.
     """
     return linearise_many(problem, p, [t], [s], [r], None if theta is None else [theta], gains=gains, hold=hold)[0]
 
 
-def linearise_many(problem: Any, p: Any, t: Any, s: Any, r: Any, theta: Any = None, *, gains: str = "frozen",
+def linearise_many(problem: Any, p: Any, t: Any, s: Any, r: Any, theta: Any = None, *, gains: Gains = Gains.FROZEN,
                    hold: Sequence[str | int] = ()) -> list[Linearisation]:
     """:func:`linearise` at ``N`` points at once (leading axis of ``t``, ``s``, ``r``, ``theta``): the
     Jacobians are computed by one compiled ``jax.vmap``; the state-space objects per point."""
@@ -210,26 +232,29 @@ def _compiled(problem: Any, scheduled: bool) -> Any:
     return compiled(problem, ("jacobians", scheduled), lambda: jax.jit(jax.vmap(fn, in_axes=(None, 0, 0, 0, 0))))
 
 
-LTI_KINDS = ("plant", "controller", "closed_loop", "loop_at_input", "loop_at_output")
+#: What each :class:`View` is, from a :class:`Linearisation` and the loop's channel.
+_VIEWS: dict[View, Any] = {
+    View.PLANT: lambda lin, channel: lin.plant,
+    View.CONTROLLER: lambda lin, channel: lin.controller,
+    View.CLOSED_LOOP: lambda lin, channel: lin.closed_loop,
+    View.LOOP_AT_INPUT: lambda lin, channel: lin.loop_at_input(channel),
+    View.LOOP_AT_OUTPUT: lambda lin, channel: lin.loop_at_output(channel),
+}
 
 
-def to_control(problem: Any, p: Any, t: float, s: Any, r: Any, theta: Any = None, *, what: str = "loop_at_input",
-               channel: int = 0, gains: str = "frozen", hold: Sequence[str | int] = ()) -> control.StateSpace:
+def to_control(problem: Any, p: Any, t: float, s: Any, r: Any, theta: Any = None, *, what: View = View.LOOP_AT_INPUT,
+               channel: int = 0, gains: Gains = Gains.FROZEN, hold: Sequence[str | int] = ()) -> control.StateSpace:
     """The linearised ``what`` at a point as a ``control.StateSpace``, for your own Bode, Nyquist or step plots.
 
-    ``what``: ``"plant"``, ``"controller"``, ``"closed_loop"``, ``"loop_at_input"`` or
-    ``"loop_at_output"`` (broken at ``channel``); the other arguments as :func:`linearise`.
+    ``what``: a :class:`View` (the plant, the controller, the closed loop, or the loop broken at plant
+    input or output ``channel``); the other arguments as :func:`linearise`.
     Example (the missile at a trim point, see ``docs/analysis.md``)::
 
-        L = ctpg.solve.linearise.to_control(problem, p, 0.0, s, r, what="loop_at_input", hold=("h", "V", "theta", "a_z_ref"))
+        L = to_control(problem, p, 0.0, s, r, what=View.LOOP_AT_INPUT, hold=("h", "V", "theta", "a_z_ref"))
         control.bode_plot(L); control.nyquist_plot(L)
-        T = ctpg.solve.linearise.to_control(problem, p, 0.0, s, r, what="closed_loop", hold=...)
+        T = to_control(problem, p, 0.0, s, r, what=View.CLOSED_LOOP, hold=...)
         resp = control.step_response(T[0, 0])
     """
-    require(what in LTI_KINDS, AnalysisError, "to_control", "what", f"must be one of {', '.join(LTI_KINDS)}", what)
-    lin = linearise(problem, p, t, s, r, theta, gains=gains, hold=hold)
-    if what.startswith("loop"):
-        return getattr(lin, what)(channel)
-    return getattr(lin, what)
-
-
+    require(isinstance(what, View), AnalysisError, "to_control", "what",
+            f"must be a ctpg.solve.linearise.View ({', '.join('View.' + v.name for v in View)})", what)
+    return _VIEWS[what](linearise(problem, p, t, s, r, theta, gains=gains, hold=hold), channel)
