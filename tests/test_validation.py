@@ -96,7 +96,7 @@ def test_a_diverging_sample_is_counted_not_a_crash(tmp_path):
     prob = lqr_problem(np.array([[2.0]]), np.array([[1.0]]), np.eye(1), np.eye(1), np.eye(1), np.zeros((1, 1)),
                        np.array([[1e-3]]), T=10.0, rtol=1e-5, atol=1e-8)  # x = x0 e^{2t}: leaves |x| < 1e6 for x0 > 2.1e-3
     st = val.ValidationSettings(ranges={"x[0]": [0.0, 0.01]}, chunk=8)
-    ctrl = val.Controller("open loop", prob, np.zeros(1), "linear --params p.npy")
+    ctrl = val.Controller("open loop", prob, np.zeros(1), val.Replay("linear", params="p.npy"))
     v = val.validate([ctrl], st, 12, 0)
     write_validation(v, tmp_path, n_histories=0)  # worst histories: docs run only
     (s,) = v.summaries

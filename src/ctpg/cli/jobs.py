@@ -36,7 +36,7 @@ from ctpg.runs.config import ExperimentConfig
 from ctpg.runs.recorder import RunError, load_run, refuse_existing_run, tune_in
 from ctpg.signoff.export import DEFAULT_POINTS, ExportError, schedule_export
 from ctpg.signoff.margins import Case, analyse_cases
-from ctpg.signoff.montecarlo import Controller, ValidationError, ValidationSettings, default_settings, validate
+from ctpg.signoff.montecarlo import Controller, Replay, ValidationError, ValidationSettings, default_settings, validate
 from ctpg.signoff.operating_points import operating_points
 from ctpg.solve import distributed
 from ctpg.solve.ensemble import Ensemble
@@ -442,11 +442,11 @@ def run_controller(run_dir: str | Path, label: str | None = None, initial: bool 
         raise ValidationError(f"{run} is not a run directory of the command-line tool (no config.toml)")
     cfg = cfgmod.from_dict(cfgmod.read_toml(run / "config.toml"))
     problem = cfgmod.build_problem(cfg)
-    replay = f"{cfg.experiment.problem} --config {run / 'config.toml'}"
+    replay = Replay(cfg.experiment.problem, config=str(run / "config.toml"))
     if initial:
         return Controller(label or f"{run.name} (initial)", problem, np.asarray(problem.p0, float), replay), cfg
     p = rundir.load_params(run, problem.n_params)
-    return Controller(label or run.name, problem, p, f"{replay} --params {run}"), cfg
+    return Controller(label or run.name, problem, p, dataclasses.replace(replay, params=str(run))), cfg
 
 
 def problem_controller(cfg: Any, spec: str, *, case: str | None, config: str | None, gains: Sequence[float] | None,
@@ -454,18 +454,17 @@ def problem_controller(cfg: Any, spec: str, *, case: str | None, config: str | N
     """The controller of a problem config: constant ``gains``, ``params`` (a file or run
     directory), or neither: the problem's initial policy (untrained)."""
     problem = cfgmod.build_problem(cfg)
-    replay = spec + (f" --case {case}" if case else "") + (f" --config {config}" if config else "")
+    replay = Replay(spec, case=case, config=config)
     if gains is not None:
         n = problem.structure.n_gains
         if len(gains) != n:
             raise ValidationError(f"--gains: the problem has {n} gains ({', '.join(problem.names.K)}), got {len(gains)} numbers")
         prob = problem.with_(policy=Constant(list(gains), problem.p0.dtype))
-        text = ",".join(repr(float(g)) for g in gains)
         return Controller("gains " + ", ".join(f"{k}={g:g}" for k, g in zip(problem.names.K, gains)), prob,
-                          np.asarray(prob.p0, float), f"{replay} --gains {text}")
+                          np.asarray(prob.p0, float), dataclasses.replace(replay, gains=tuple(float(g) for g in gains)))
     if params is not None:
         return Controller(Path(params).stem if Path(params).is_file() else Path(params).name, problem,
-                          rundir.load_params(params, problem.n_params), f"{replay} --params {params}")
+                          rundir.load_params(params, problem.n_params), dataclasses.replace(replay, params=str(params)))
     return Controller("initial", problem, np.asarray(problem.p0, float), replay)
 
 
@@ -516,8 +515,8 @@ def validate_job(source: str, *, samples: int, seed: int, case: str | None = Non
     controllers = [first]
     if with_initial and first.label != "initial":
         base = first.problem if gains is None else cfgmod.build_problem(cfg)
-        controllers.append(Controller("initial", base, np.asarray(base.p0, float), first.replay.split(" --params ")[0]
-                                      .split(" --gains ")[0]))
+        controllers.append(Controller("initial", base, np.asarray(base.p0, float),
+                                      dataclasses.replace(first.replay, params=None, gains=None)))
     controllers += [compared_controller(c) for c in compare]
     labels = [c.label for c in controllers]
     for i, c in enumerate(controllers):  # distinct labels for the table and the CSV columns
@@ -526,10 +525,10 @@ def validate_job(source: str, *, samples: int, seed: int, case: str | None = Non
     out_dir = Path(out) if out is not None else default_out
     out_dir.mkdir(parents=True, exist_ok=True)
     for i, c in enumerate(controllers):  # replayable: a policy without a file gets one
-        if " --params " not in c.replay and " --gains " not in c.replay:
+        if not c.replay.has_policy_file:
             path = out_dir / f"params_{_slug(c.label)}.npy"
             np.save(path, np.asarray(c.p, float))
-            controllers[i] = dataclasses.replace(c, replay=f"{c.replay} --params {path}")
+            controllers[i] = dataclasses.replace(c, replay=dataclasses.replace(c.replay, params=str(path)))
     show = progress and distributed.is_primary()
     bars: dict[str, Any] = {}
 

@@ -386,23 +386,49 @@ def concentration(scen: Scenarios, res: Results, bins: int = 5) -> dict[str, Any
     return out
 
 
-def _point_args(scen: Scenarios, problem: Problem, j: int) -> str:
-    params = set(problem.parameters.names)
-    pt = scen.point(j)
-    scen_args = ",".join(f"{k}={v!r}" for k, v in pt.items() if k not in params)
-    par_args = ",".join(f"{k}={v!r}" for k, v in pt.items() if k in params)
-    return (f" --scenario {scen_args}" if scen_args else "") + (f" --plant-params {par_args}" if par_args else "")
+@dataclasses.dataclass(frozen=True)
+class Replay:
+    """How the command-line tool selects a controller: the problem (a built-in name or factory), its
+    case and config file, and the policy, a parameter file (``params``) or constant ``gains`` (neither:
+    the problem's initial policy). :meth:`command` writes the ``ctpg simulate`` line that replays one
+    scenario; only there does it become text."""
+
+    problem: str
+    case: str | None = None
+    config: str | None = None
+    params: str | None = None
+    gains: tuple[float, ...] | None = None
+
+    @property
+    def has_policy_file(self) -> bool:
+        """Whether the policy is given (a file or gains), not the problem's initial one."""
+        return self.params is not None or self.gains is not None
+
+    def options(self) -> str:
+        """``PROBLEM [--case C] [--config F] [--params P | --gains g,...]``."""
+        out = self.problem + (f" --case {self.case}" if self.case else "") + (f" --config {self.config}" if self.config else "")
+        if self.gains is not None:
+            return f"{out} --gains {','.join(repr(float(g)) for g in self.gains)}"
+        return out + (f" --params {self.params}" if self.params is not None else "")
+
+    def command(self, point: Mapping[str, float], param_names: Sequence[str]) -> str:
+        """``ctpg simulate ...`` at the scenario ``point`` (labels as ``--scenario``, plant parameters as ``--plant-params``)."""
+        params = set(param_names)
+        scen_args = ",".join(f"{k}={v!r}" for k, v in point.items() if k not in params)
+        par_args = ",".join(f"{k}={v!r}" for k, v in point.items() if k in params)
+        return (f"ctpg simulate {self.options()}" + (f" --scenario {scen_args}" if scen_args else "")
+                + (f" --plant-params {par_args}" if par_args else ""))
 
 
 @dataclasses.dataclass(frozen=True)
 class Controller:
-    """One controller to validate: its problem, parameters, a label and the ``ctpg simulate``
-    options that select it (``replay``, e.g. ``missile --params run/params_best.npy``)."""
+    """One controller to validate: its problem, parameters, a label and how the command-line tool
+    selects it (:class:`Replay`)."""
 
     label: str
     problem: Problem
     p: np.ndarray
-    replay: str
+    replay: Replay
 
 
 def summarise(ctrl: Controller, scen: Scenarios, res: Results, seed: int, n_worst: int) -> dict[str, Any]:
@@ -414,7 +440,7 @@ def summarise(ctrl: Controller, scen: Scenarios, res: Results, seed: int, n_wors
     for j in order:
         worst.append({"index": int(j), **scen.point(int(j)), "cost": float(res.cost[j]), "status": STATUS_NAMES[int(res.status[j])],
                       **{m: finite_or_none(float(v[j])) for m, v in res.metrics.items()},
-                      "replay": f"ctpg simulate {ctrl.replay}{_point_args(scen, ctrl.problem, int(j))}"})
+                      "replay": ctrl.replay.command(scen.point(int(j)), ctrl.problem.parameters.names)})
     by_status = {STATUS_NAMES[int(s)]: int(np.sum(res.status == s)) for s in np.unique(res.status)}
     return {
         "label": ctrl.label, "n": n, "seed": int(seed), "failure_rate": k / n, "failure_ci": [lo, hi],
