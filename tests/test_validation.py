@@ -105,10 +105,10 @@ def test_a_diverging_sample_is_counted_not_a_crash(tmp_path):
     np.testing.assert_array_equal(res.status == LEFT_VALID_REGION, x0 * math.exp(20.0) > 1e6)
     assert np.all(np.isfinite(res.cost)) and np.all(res.cost[res.failed] == prob.failure_cost)
     k = int(np.sum(res.failed))
-    assert 0 < k < 12 and s["failure_rate"] == k / 12
-    lo, hi = s["failure_ci"]
+    assert 0 < k < 12 and s.failure_rate == k / 12
+    lo, hi = s.failure_ci
     assert lo < k / 12 < hi
-    assert "left valid region" in {w["status"] for w in s["worst"]} and s["worst"][0]["replay"].startswith("ctpg simulate linear")
+    assert "left valid region" in {w["status"] for w in s.worst} and s.worst[0]["replay"].startswith("ctpg simulate linear")
     assert (tmp_path / "samples.csv").read_text().count("left_valid_region") == k
     assert (tmp_path / "figures" / "metric_cdfs.png").exists()
 

@@ -542,4 +542,4 @@ def validate_job(source: str, *, samples: int, seed: int, case: str | None = Non
     result = validate(controllers, settings, samples, seed, on_chunk=on_chunk)
     if distributed.is_primary():  # in a multi-process run, process 0 alone writes
         write_validation(result, out_dir, figures_on=figures_on, command=command)
-    return result.summaries
+    return [s.to_json() for s in result.summaries]

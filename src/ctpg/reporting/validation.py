@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -14,7 +13,7 @@ from ctpg.model.scenarios import Scenarios
 from ctpg.reporting import figures as fig
 from ctpg.reporting.files import atomic_write_text
 from ctpg.reporting.text import fmt as _fmt
-from ctpg.signoff.montecarlo import Controller, Results, Validation, ValidationSettings, scenarios_at
+from ctpg.signoff.montecarlo import Controller, ControllerSummary, Results, Validation, ValidationSettings, scenarios_at
 from ctpg.signoff.simulation import simulate as simulate_histories
 from ctpg.solve.results import STATUS_NAMES
 
@@ -52,36 +51,36 @@ def write_samples_csv(path: Path, scen: Scenarios, results: Sequence[Results]) -
     atomic_write_text(path, "\n".join(lines) + "\n")
 
 
-def report_markdown(summaries: Sequence[dict[str, Any]], settings: ValidationSettings, command: str) -> str:
+def report_markdown(summaries: Sequence[ControllerSummary], settings: ValidationSettings, command: str) -> str:
     """``report.md``: failure rates with intervals, percentiles, worst scenarios, concentration."""
     s0 = summaries[0]
-    lines = [f"# Monte-Carlo validation: {s0['n']} scenarios, seed {s0['seed']}", "",
+    lines = [f"# Monte-Carlo validation: {s0.n} scenarios, seed {s0.seed}", "",
              f"Regenerate: `{command}`", "", "Uncertainty model (uniform):", ""]
     lines += [f"- `{k}` in [{lo:g}, {hi:g}]" for k, (lo, hi) in settings.bounds.items()]
     lines += ["", "## Failure rate", "", "| controller | failed | rate | 95 % Wilson interval | by status |",
               "| --- | --- | --- | --- | --- |"]
     for s in summaries:
-        k = round(s["failure_rate"] * s["n"])
-        st = ", ".join(f"{a}: {b}" for a, b in s["failures_by_status"].items() if a != "ok") or "none"
-        lines.append(f"| {s['label']} | {k}/{s['n']} | {100 * s['failure_rate']:.2f} % | "
-                     f"[{100 * s['failure_ci'][0]:.2f} %, {100 * s['failure_ci'][1]:.2f} %] | {st} |")
+        k = round(s.failure_rate * s.n)
+        st = ", ".join(f"{a}: {b}" for a, b in s.failures_by_status.items() if a != "ok") or "none"
+        lines.append(f"| {s.label} | {k}/{s.n} | {100 * s.failure_rate:.2f} % | "
+                     f"[{100 * s.failure_ci[0]:.2f} %, {100 * s.failure_ci[1]:.2f} %] | {st} |")
     lines += ["", "## Metric percentiles (healthy scenarios; cost over all, failures at the failure cost)", "",
               "Settling time `-` where some scenario never settles (inf). Times in s, errors in the output's units.", ""]
-    metrics = list(s0["metrics"])
+    metrics = list(s0.metrics)
     lines += ["| metric | controller | p50 | p90 | p99 | max | n |", "| --- | --- | --- | --- | --- | --- | --- |"]
     for m in metrics:
         for s in summaries:
-            q = s["metrics"][m]
-            lines.append(f"| {m} | {s['label']} | {_fmt(q['p50'])} | {_fmt(q['p90'])} | {_fmt(q['p99'])} | {_fmt(q['max'])} | {q['n']} |")
+            q = s.metrics[m]
+            lines.append(f"| {m} | {s.label} | {_fmt(q['p50'])} | {_fmt(q['p90'])} | {_fmt(q['p99'])} | {_fmt(q['max'])} | {q['n']} |")
     for s in summaries:
-        lines += ["", f"## Worst {len(s['worst'])} scenarios: {s['label']}", ""]
-        for w in s["worst"]:
+        lines += ["", f"## Worst {len(s.worst)} scenarios: {s.label}", ""]
+        for w in s.worst:
             lines.append(f"- #{w['index']}: cost {w['cost']:.4g}, {w['status']}: `{w['replay']}`")
-        lines += ["", f"Where failures and cost concentrate ({s['label']}): failure rate per fifth of each range; "
+        lines += ["", f"Where failures and cost concentrate ({s.label}): failure rate per fifth of each range; "
                   "Spearman rank correlation of the variable with the healthy scenarios' cost.", "",
                   "| variable | failure rate by fifth of the range | worst fifth / overall | Spearman (cost) |",
                   "| --- | --- | --- | --- |"]
-        conc = sorted(s["concentration"].items(), key=lambda kv: -abs(kv[1]["spearman_cost"] or 0))
+        conc = sorted(s.concentration.items(), key=lambda kv: -abs(kv[1]["spearman_cost"] or 0))
         for name, c in conc:
             rates = ", ".join("-" if r is None else f"{100 * r:.1f} %" for r in c["failure_rate_by_bin"])
             lines.append(f"| {name} | {rates} | {_fmt(c['max_bin_over_overall'])} | {_fmt(c['spearman_cost'])} |")

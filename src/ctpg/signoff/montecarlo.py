@@ -431,8 +431,32 @@ class Controller:
     replay: Replay
 
 
-def summarise(ctrl: Controller, scen: Scenarios, res: Results, seed: int, n_worst: int) -> dict[str, Any]:
-    """The summary of one controller (the ``--json`` object)."""
+@dataclasses.dataclass(frozen=True)
+class ControllerSummary:
+    """One controller's validation (:func:`summarise`): sample size and seed, the failure rate with its
+    Wilson 95 % interval and the failures by status, percentiles of every metric (``p50``, ``p90``,
+    ``p99``, ``max``, ``n``), the worst scenarios (each with its ``replay`` line), where failures and cost
+    concentrate, and the time it took on how many devices."""
+
+    label: str
+    n: int
+    seed: int
+    failure_rate: float
+    failure_ci: list[float]
+    failures_by_status: dict[str, int]
+    metrics: dict[str, dict[str, Any]]
+    worst: list[dict[str, Any]]
+    concentration: dict[str, Any]
+    wall_s: float = 0.0
+    n_devices: int = 1
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``--json`` object (and ``summary.json``'s top level)."""
+        return dataclasses.asdict(self)
+
+
+def summarise(ctrl: Controller, scen: Scenarios, res: Results, seed: int, n_worst: int) -> ControllerSummary:
+    """The summary of one controller."""
     n, k = len(res.cost), int(np.sum(res.failed))
     lo, hi = wilson_interval(k, n)
     order = np.lexsort((np.arange(n), -res.cost))[:n_worst]
@@ -442,12 +466,10 @@ def summarise(ctrl: Controller, scen: Scenarios, res: Results, seed: int, n_wors
                       **{m: finite_or_none(float(v[j])) for m, v in res.metrics.items()},
                       "replay": ctrl.replay.command(scen.point(int(j)), ctrl.problem.parameters.names)})
     by_status = {STATUS_NAMES[int(s)]: int(np.sum(res.status == s)) for s in np.unique(res.status)}
-    return {
-        "label": ctrl.label, "n": n, "seed": int(seed), "failure_rate": k / n, "failure_ci": [lo, hi],
-        "failures_by_status": by_status,
-        "metrics": {"cost": percentiles(res.cost), **{m: percentiles(v) for m, v in res.metrics.items()}},
-        "worst": worst, "concentration": concentration(scen, res),
-    }
+    return ControllerSummary(
+        label=ctrl.label, n=n, seed=int(seed), failure_rate=k / n, failure_ci=[lo, hi], failures_by_status=by_status,
+        metrics={"cost": percentiles(res.cost), **{m: percentiles(v) for m, v in res.metrics.items()}},
+        worst=worst, concentration=concentration(scen, res))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -458,13 +480,13 @@ class Validation:
     scenarios: Scenarios
     controllers: list[Controller]
     results: list[Results]
-    summaries: list[dict[str, Any]]
+    summaries: list[ControllerSummary]
     settings: ValidationSettings
 
     def to_json(self, command: str = "") -> dict[str, Any]:
         """``summary.json``: the first controller's summary, the settings, the command and the others' summaries."""
-        return {**self.summaries[0], "settings": dataclasses.asdict(self.settings), "command": command,
-                **({"compare": self.summaries[1:]} if len(self.summaries) > 1 else {})}
+        s = [x.to_json() for x in self.summaries]
+        return {**s[0], "settings": dataclasses.asdict(self.settings), "command": command, **({"compare": s[1:]} if len(s) > 1 else {})}
 
 
 def validate(controllers: Sequence[Controller], settings: ValidationSettings, n: int, seed: int, *,
@@ -482,5 +504,5 @@ def validate(controllers: Sequence[Controller], settings: ValidationSettings, n:
         res = simulate(c.problem, c.p, own, settings, label=c.label, on_chunk=on_chunk)
         wall = time.perf_counter() - t
         results.append(res)
-        summaries.append({**summarise(c, scen, res, seed, settings.worst), "wall_s": wall, "n_devices": len(split_devices())})
+        summaries.append(dataclasses.replace(summarise(c, scen, res, seed, settings.worst), wall_s=wall, n_devices=len(split_devices())))
     return Validation(scen, list(controllers), results, summaries, settings)
