@@ -172,3 +172,14 @@ def test_schedules_are_merged_over_the_case_and_recorded(tmp_path):
 def test_bad_schedule_and_target_named(call, message):
     with pytest.raises(ConfigError, match=message):
         call()
+
+
+def test_building_a_problem_never_changes_jax_s_dtype():
+    """A config asking for float32 in a float64 process is refused with how to switch, not switched silently."""
+    import jax
+
+    cfg = cfgmod.load("pendulum").replace(experiment={"dtype": "float32"})
+    with pytest.raises(ConfigError, match=r"asks for float32, but JAX computes in float64; call jax.config.update"):
+        cfgmod.build_problem(cfg)
+    assert jax.config.jax_enable_x64  # untouched
+    assert str(cfgmod.build_problem(cfgmod.load("pendulum")).p0.dtype) == "float64"

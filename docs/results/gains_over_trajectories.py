@@ -12,7 +12,9 @@ from ctpg.signoff.simulation import simulate
 from ctpg.systems import missile as ms
 
 case, params = sys.argv[1], sys.argv[2]
-problem = config.build_problem(config.load("missile", case))
+cfg = config.load("missile", case)
+config.set_dtype(cfg.experiment.dtype)  # the script's choice, as the command-line tool makes it
+problem = config.build_problem(cfg)
 K = np.asarray(simulate(problem, np.load(params)).K)  # (scenarios, save points, 3)
 lb, ub = np.asarray(ms.K_LB), np.asarray(ms.K_UB)
 for i, name in enumerate(["K_A", "K_I", "K_R"]):

@@ -24,7 +24,9 @@ TARGET = 1.993292
 name, spec = sys.argv[1], json.loads(sys.argv[2])
 seed = int(sys.argv[3]) if len(sys.argv) > 3 else 0
 budget = int(sys.argv[4]) if len(sys.argv) > 4 else 800
-built = config.build(config.load("missile", "base").replace(experiment={"seed": seed}))
+cfg = config.load("missile", "base").replace(experiment={"seed": seed})
+config.set_dtype(cfg.experiment.dtype)  # the script's choice, as the command-line tool makes it
+built = config.build(cfg)
 ensemble = Ensemble(built.problem, built.method)
 ensemble.compile()
 phases = [Adam(**spec.get("adam", {"iterations": 0})), BFGS(**spec.get("bfgs", {}))]

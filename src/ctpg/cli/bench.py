@@ -251,6 +251,7 @@ def setup(problem_name: str, n_scenarios: int | None = None, case: str | None = 
 
     cfg = cfgmod.load(problem_name, case)
     cfg = cfg.replace(experiment={"seed": BENCH_SEED})
+    cfgmod.set_dtype(cfg.experiment.dtype)
     problem = cfgmod.build_problem(cfg)
     n_all = len(problem.scenarios)
     if n_scenarios is not None:

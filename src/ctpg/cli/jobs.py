@@ -47,6 +47,26 @@ def _log(s: str) -> None:
     print(s, file=sys.stderr)
 
 
+# ------------------------------------------------------------------- building
+def _build(cfg: ExperimentConfig, **kw: Any) -> Any:
+    """:func:`ctpg.runs.config.build` in the config's dtype (the command-line tool selects it)."""
+    cfgmod.set_dtype(cfg.experiment.dtype)
+    return cfgmod.build(cfg, **kw)
+
+
+def _build_problem(cfg: ExperimentConfig) -> Problem:
+    cfgmod.set_dtype(cfg.experiment.dtype)
+    return cfgmod.build_problem(cfg)
+
+
+def _load_run(path: str | Path) -> Any:
+    """:func:`ctpg.runs.recorder.load_run` in the run's own dtype."""
+    cfg_path = Path(path) / "config.toml"
+    if cfg_path.exists() and (Path(path) / "params_best.npy").exists():
+        cfgmod.set_dtype(cfgmod.from_dict(cfgmod.read_toml(cfg_path)).experiment.dtype)
+    return load_run(path)
+
+
 # ----------------------------------------------------------------------- train
 #: What ``--resume`` may change in a run's recorded config: the phases' iteration caps.
 RESUMABLE_CHANGES = {"adam": ("iterations",), "bfgs": ("iterations",)}
@@ -92,7 +112,7 @@ def train(
         else:
             refuse_existing_run(out)
         assert cfg is not None
-        built = cfgmod.build(cfg)
+        built = _build(cfg)
         if primary and (resume_changes or not resume):
             rundir.atomic_write_text(out / "config.toml", cfgmod.to_toml(cfg))
 
@@ -115,7 +135,7 @@ def plot_run(out: Path) -> list[Path]:
     """(Re)generate a run directory's figures from its config, history and best parameters."""
     from ctpg.reporting import figures as fig
 
-    run = load_run(out)
+    run = _load_run(out)
     if run.problem is None:
         raise ValueError(f"{out}: no config.toml, so the problem is unknown; use ctpg.reporting.figures.run_figures from Python")
     return fig.run_figures(run.problem, run.params_best, run.history, Path(out) / "figures")
@@ -144,7 +164,7 @@ def evaluate(cfg: ExperimentConfig, *, params: str | None = None, init: str | No
     """
     if repeats < 1:
         raise ValueError(f"--repeats must be >= 1, got {repeats}")
-    built = cfgmod.build(cfg, method=method)
+    built = _build(cfg, method=method)
     prob = built.problem
     p = starting_params(prob, params, init)
     ens = Ensemble(prob, built.method)
@@ -200,7 +220,7 @@ def simulate_job(cfg: ExperimentConfig, *, gains: tuple[float, ...] | None = Non
     from ctpg.model.policies import Constant
     from ctpg.signoff.simulation import simulate
 
-    prob = cfgmod.build_problem(cfg)
+    prob = _build_problem(cfg)
     extra = set(scenario or {}) - set(prob.scenarios.labels)
     if scenario and not (extra and extra <= {*prob.names.x, *prob.names.r}):
         prob = prob.with_(scenarios=prob.scenarios.select(scenario))
@@ -351,7 +371,7 @@ def results_table(summaries: dict[str, dict[str, Any]], paper: Mapping[str, Mapp
 def analysis_cases(run_dir: Path, compare: Sequence[str | Path]) -> tuple[list[Case], dict[str, Any]]:
     """The cases of ``ctpg analyse``: the run's trained and untrained policy and each compared run's, with the
     system each one's config names (case name -> system)."""
-    run = load_run(run_dir)
+    run = _load_run(run_dir)
     if run.problem is None:
         raise RunError(f"{run_dir}: no config.toml, so the problem cannot be rebuilt for the analysis")
     system = cfgmod.resolve_system(run.config.experiment.problem)
@@ -359,7 +379,7 @@ def analysis_cases(run_dir: Path, compare: Sequence[str | Path]) -> tuple[list[C
              Case("untrained", run.problem, np.asarray(run.problem.p0), "the same config's initial parameters (same seed)")]
     systems = {"learned": system, "untrained": system}
     for other in compare:
-        o = load_run(other)
+        o = _load_run(other)
         if o.problem is None:
             raise RunError(f"--compare {other}: no config.toml, so the problem cannot be rebuilt")
         name = (o.config.experiment.case if o.config is not None and o.config.experiment.case else Path(other).name) or "compared"
@@ -398,7 +418,7 @@ def export_run(run_dir: str | Path, *, out: str | Path | None = None, grid: str 
     ``points`` per axis). Returns the paths written. Raises :class:`ExportError` (policy not exportable,
     no scheduling variables, bad grid), :class:`ctpg.runs.recorder.RunError` (not a run directory)."""
     run_dir = Path(run_dir)
-    run = load_run(run_dir)
+    run = _load_run(run_dir)
     if run.problem is None:
         raise RunError(f"{run_dir}: no config.toml, so the problem cannot be rebuilt for the export")
     command = f"ctpg export {run_dir}" + (f" --grid {grid}" if isinstance(grid, str | Path) else "")
@@ -441,7 +461,7 @@ def run_controller(run_dir: str | Path, label: str | None = None, initial: bool 
     if not (run / "config.toml").exists():
         raise ValidationError(f"{run} is not a run directory of the command-line tool (no config.toml)")
     cfg = cfgmod.from_dict(cfgmod.read_toml(run / "config.toml"))
-    problem = cfgmod.build_problem(cfg)
+    problem = _build_problem(cfg)
     replay = Replay(cfg.experiment.problem, config=str(run / "config.toml"))
     if initial:
         return Controller(label or f"{run.name} (initial)", problem, np.asarray(problem.p0, float), replay), cfg
@@ -453,7 +473,7 @@ def problem_controller(cfg: Any, spec: str, *, case: str | None, config: str | N
                        params: str | None) -> Controller:
     """The controller of a problem config: constant ``gains``, ``params`` (a file or run
     directory), or neither: the problem's initial policy (untrained)."""
-    problem = cfgmod.build_problem(cfg)
+    problem = _build_problem(cfg)
     replay = Replay(spec, case=case, config=config)
     if gains is not None:
         n = problem.structure.n_gains
@@ -514,7 +534,7 @@ def validate_job(source: str, *, samples: int, seed: int, case: str | None = Non
     settings = settings_for(first.problem, cfg.experiment.problem, table)
     controllers = [first]
     if with_initial and first.label != "initial":
-        base = first.problem if gains is None else cfgmod.build_problem(cfg)
+        base = first.problem if gains is None else _build_problem(cfg)
         controllers.append(Controller("initial", base, np.asarray(base.p0, float),
                                       dataclasses.replace(first.replay, params=None, gains=None)))
     controllers += [compared_controller(c) for c in compare]

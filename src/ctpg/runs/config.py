@@ -417,17 +417,31 @@ class Built:
 
 
 def set_dtype(dtype: str) -> None:
-    """Select float64 (default) or float32 for everything built afterwards."""
+    """Select float64 or float32 for everything built afterwards (JAX's ``jax_enable_x64``): the
+    application's choice, made once at its start (the command-line tool does it from the config);
+    building a problem never changes it."""
     import jax
 
     jax.config.update("jax_enable_x64", dtype == "float64")
 
 
+def check_dtype(dtype: str) -> None:
+    """Raise :class:`ConfigError` when JAX does not compute in ``dtype`` (saying how to make it)."""
+    import jax
+
+    have = "float64" if jax.config.jax_enable_x64 else "float32"
+    if dtype != have:
+        raise ConfigError(f"experiment.dtype: the config asks for {dtype}, but JAX computes in {have}; call "
+                          f"jax.config.update(\"jax_enable_x64\", {dtype == 'float64'}) (or ctpg.runs.config.set_dtype("
+                          f"{dtype!r})) before building the problem")
+
+
 def build_problem(cfg: ExperimentConfig) -> Any:
-    """The config's problem: the factory's, with the ``[solver]`` overrides applied."""
+    """The config's problem: the factory's, with the ``[solver]`` overrides applied. JAX must already
+    compute in the config's dtype (:func:`check_dtype`; :func:`set_dtype` selects it)."""
     from ctpg.model.problem import ProblemError
 
-    set_dtype(cfg.experiment.dtype)
+    check_dtype(cfg.experiment.dtype)
     problem = call_factory(resolve_factory(cfg.experiment.problem), cfg.problem, cfg.experiment.seed)
     so = cfg.solver
     changes = {k: getattr(so, k) for k in ("rtol", "atol", "dt0", "save_dt", "max_steps") if getattr(so, k) is not None}
