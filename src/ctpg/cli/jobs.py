@@ -289,7 +289,7 @@ def write_trajectory_csv(path: Path, problem: Problem, traj: Any) -> None:
 
 
 # ------------------------------------------------------------------- reproduce
-def reproduce(out: Path, *, problem: str = "missile", cases: tuple[str, ...] | None = None,
+def reproduce(out: Path, *, problem: str = cfgmod.DEFAULT, cases: tuple[str, ...] | None = None,
               overrides: dict[str, dict[str, Any]] | None = None, progress: bool = True, resume: bool = False,
               config_file: str | None = None) -> Path:
     """Train the cases of a built-in problem (default: its ``reproduced`` cases, the missile's

@@ -304,6 +304,7 @@ def _common(p: argparse.ArgumentParser, method: bool = True) -> None:
 
 def parser() -> argparse.ArgumentParser:
     from ctpg.runs.config import BUILTIN
+    from ctpg.runs.registry import DEFAULT
     from ctpg.solve import distributed
 
     ap = argparse.ArgumentParser(
@@ -377,7 +378,7 @@ def parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_validate)
 
     p = sub.add_parser("reproduce", help="train every case of a built-in problem (the paper's three) and write table.md")
-    p.add_argument("problem", nargs="?", default="missile", metavar="PROBLEM", help="a built-in problem (default: missile)")
+    p.add_argument("problem", nargs="?", default=DEFAULT, metavar="PROBLEM", help=f"a built-in problem (default: {DEFAULT})")
     p.add_argument("--out", metavar="DIR", help="output folder (default runs/reproduce-PROBLEM)")
     p.add_argument("--cases", nargs="+", help="the cases to run (default: the paper's three for the missile; all for others)")
     p.add_argument("--config", metavar="FILE", help="TOML file merged over every case's config (e.g. a smaller grid)")
@@ -407,7 +408,7 @@ def parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("bench", help="time every gradient method on the paper's ensemble")
-    p.add_argument("--problem", choices=list(BUILTIN), default="missile", help="a built-in problem (default: missile)")
+    p.add_argument("--problem", choices=list(BUILTIN), default=DEFAULT, help=f"a built-in problem (default: {DEFAULT})")
     p.add_argument("--repeats", type=int, default=5, metavar="N")
     p.add_argument("--json", metavar="FILE", help="write the results as JSON")
     p.add_argument("--scenarios", type=int, metavar="N", help="use only the first N scenarios (quick check)")

@@ -39,7 +39,7 @@ from typing import Any
 from ctpg.model._validation import ConfigError, _coerce, _keys, reworded, section_from_dict
 from ctpg.model.system import System
 from ctpg.optimise.phases import BFGS, Adam
-from ctpg.runs.registry import BUILTIN
+from ctpg.runs.registry import BUILTIN, DEFAULT
 from ctpg.solve import gradients
 
 
@@ -125,7 +125,7 @@ def call_factory(factory: Callable[..., Any], table: Mapping[str, Any], seed: in
 # ------------------------------------------------------------------- sections
 @dataclasses.dataclass(frozen=True)
 class ExperimentSection:
-    problem: str = "missile"
+    problem: str = DEFAULT
     case: str = ""  # a built-in problem's preset ("" for a factory problem)
     schedule: str = ""  # a built-in problem's optimiser schedule ("": its first, or none)
     seed: int = 0
@@ -296,7 +296,7 @@ def schedule_dict(problem: str, schedule: str | None) -> dict[str, Any]:
     return merge(read_toml_text(text, f"schedule {schedule}"), {"experiment": {"schedule": schedule}})
 
 
-def load(problem: str = "missile", case: str | None = None, path: str | Path | None = None,
+def load(problem: str = DEFAULT, case: str | None = None, path: str | Path | None = None,
          schedule: str | None = None, ignore: tuple[str, ...] = ("validation",)) -> ExperimentConfig:
     """The problem's (case's) shipped config, its optimiser ``schedule`` (None: the default one)
     merged over it, and the file at ``path`` (if any) merged over both.

@@ -27,6 +27,7 @@ import numpy as np
 from ctpg.model._validation import invalid, require
 from ctpg.signoff.operating_points import OperatingPoints
 from ctpg.solve.linearise import AnalysisError, Gains, linearise_many
+from ctpg.solve.results import finite_or_none
 
 #: The fields of :class:`LoopMargins` (None where the margin is infinite or undefined).
 MARGIN_KEYS = ("gm_db", "pm_deg", "dm_s", "sm", "wc_rad_s", "w180_rad_s")
@@ -85,11 +86,6 @@ class FrozenPoint:
                 "trim_converged": self.trim_converged, "in_envelope": self.in_envelope}
 
 
-def _finite(v: float) -> float | None:
-    v = float(v)
-    return v if math.isfinite(v) else None
-
-
 def margins(L: Any) -> LoopMargins:
     """Classical margins of the SISO loop ``L`` (closed loop ``1/(1 + L)``), by ``control.stability_margins``.
 
@@ -119,9 +115,9 @@ def margins(L: Any) -> LoopMargins:
         stable = bool(np.all(np.real(control.feedback(L, 1).poles()) < 0))
         lag = np.deg2rad(np.remainder(pm, 360.0))  # the phase lag that takes L(j w_c) to -1
         dm = np.where(wc > 0, lag / np.where(wc > 0, wc, 1.0), np.inf)
-        out["dm_s"] = _finite(max(0.0, float(np.min(dm)))) if stable else 0.0
+        out["dm_s"] = finite_or_none(max(0.0, float(np.min(dm)))) if stable else 0.0
     sm = np.atleast_1d(np.asarray(sm, float))
-    out["sm"] = _finite(np.min(sm)) if sm.size else None
+    out["sm"] = finite_or_none(np.min(sm)) if sm.size else None
     return LoopMargins(**out)
 
 
