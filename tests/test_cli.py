@@ -214,3 +214,23 @@ def test_train_with_a_schedule_and_a_target(tmp_path, capsys, small_config):
     assert 'schedule = "fast"' in recorded and "rescale = true" in recorded
     assert cli.main(["train", "missile", "--resume", "--schedule", "paper", "--out", str(out), "--no-progress"]) == 2
     assert "--schedule paper (the run has 'fast')" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["simulate", "pendulum", "--gains", "nan,1,0.5"], "argument --gains: --gains must be finite numbers, got 'nan,1,0.5'"),
+    (["simulate", "pendulum", "--gains", "1,inf,0.5"], "--gains must be finite numbers"),
+    (["train", "pendulum", "--seed", "-1"], "argument --seed: must be a non-negative integer, got '-1'"),
+    (["validate", "pendulum", "--samples", "3", "--seed", "x"], "argument --seed: must be a non-negative integer, got 'x'"),
+])
+def test_bad_numbers_on_the_command_line_are_named(capsys, argv, message):
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(argv)
+    assert exit_.value.code == 2 and message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("cmd", "text"), [("plot", "a run directory of ctpg train"), ("analyse", "a run directory with"),
+                                           ("export", "a run directory with"), ("bench", "timed calls per method")])
+def test_the_arguments_of_every_command_have_help(capsys, cmd, text):
+    with pytest.raises(SystemExit):
+        cli.main([cmd, "--help"])
+    assert text in capsys.readouterr().out

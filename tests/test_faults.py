@@ -118,6 +118,10 @@ def test_resume_refuses_contradicting_flags_and_extends_a_finished_run(tmp_path,
     assert cli.main(["train", "pendulum", "--resume", "--bfgs-iters", "20", "--out", str(out), "--no-progress"]) == 0
     assert history(out) == history(reference)
     assert "iterations = 20" in (out / "config.toml").read_text().split("[bfgs]")[1]
+    # a resume that has nothing to run (Adam is over, BFGS at its cap) keeps the record of what ran
+    recorded = (out / "config.toml").read_text()
+    assert cli.main(["train", "pendulum", "--resume", "--adam-iters", "7", "--out", str(out), "--no-progress"]) == 0
+    assert (out / "config.toml").read_text() == recorded and history(out) == history(reference)
     assert cli.main(["train", "pendulum", "--config", small_config, "--stop-after", "0", "--out", str(tmp_path / "z")]) == 2
     assert "--stop-after must be >= 1" in capsys.readouterr().err
 

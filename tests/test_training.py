@@ -398,3 +398,37 @@ def test_adam_clip_norm_keeps_one_outlying_gradient_out_of_the_second_moment():
     assert np.linalg.norm(poisoned) > 0.9
     moved = np.sqrt(2 * h_poisoned[20].J) - np.sqrt(2 * h_poisoned[40].J)
     assert moved < 0.1  # 20 steps of up to 0.05 each: the outlier shrinks them about 20 times
+
+
+def test_an_interrupted_iteration_counts_no_evaluation():
+    """Ctrl-C inside an iteration: the evaluations of the iteration in flight are not committed, so the resumed
+    history (the evaluations column included) is the uninterrupted one."""
+    def quadratic(p):
+        return Evaluation(J=float(p @ p + p[0] ** 4), grad=2 * p + np.array([4 * p[0] ** 3, 0.0]))
+
+    phases = [Adam(learning_rate=0.1, iterations=4), BFGS(iterations=6, initial_step_norm=0.1)]
+    full = minimise(quadratic, np.array([1.0, -0.5]), phases)
+    calls = {"n": 0}
+
+    def interrupted(p):
+        calls["n"] += 1
+        if calls["n"] == 9:  # inside a BFGS line search
+            raise KeyboardInterrupt
+        return quadratic(p)
+
+    part = minimise(interrupted, np.array([1.0, -0.5]), phases)
+    assert part.interrupted and part.state.evaluations == part.history[-1].evaluations < 9
+    rest = minimise(quadratic, None, phases, state=part.state)
+    assert [(r.J, r.evaluations) for r in rest.history] == [(r.J, r.evaluations) for r in full.history]
+
+
+def test_all_scenarios_failing_at_the_start_stops_at_once():
+    def failing(p, subset=None):
+        return Evaluation(J=1e4, grad=np.zeros_like(p), n_failed=3)
+
+    failing.n_scenarios = 3
+    res = minimise(failing, np.zeros(2), [Adam(iterations=50), BFGS(iterations=50)])
+    assert len(res.history) == 1 and res.state.done and res.stop_reasons == ["init: all scenarios failed at the initial point"]
+    some = lambda p, subset=None: Evaluation(J=1e4, grad=np.ones_like(p), n_failed=2)
+    some.n_scenarios = 3  # one scenario still healthy: the phases run
+    assert len(minimise(some, np.zeros(2), [Adam(iterations=3)]).history) == 4

@@ -100,6 +100,7 @@ def train(
     if primary:
         out.mkdir(parents=True, exist_ok=True)
     with rundir.RunLock(out) if primary else contextlib.nullcontext():  # the config is read and written under the run's lock too
+        recorded = (out / "config.toml").read_text() if resume else None
         if resume:
             rundir.load_checkpoint(out, warn=lambda s: None)  # a usable checkpoint before the config changes
             cfg = cfgmod.from_dict(cfgmod.read_toml(out / "config.toml"))
@@ -124,6 +125,8 @@ def train(
                          target_J=cfg.training.target_J,
                          summary_extra={"problem": cfg.experiment.problem, "case": cfg.experiment.case,
                                      "schedule": cfg.experiment.schedule, "seed": cfg.experiment.seed})
+        if primary and recorded is not None and resume_changes and not result.ran:
+            rundir.atomic_write_text(out / "config.toml", recorded)  # nothing ran under the new caps: the record stays
     if not primary:
         return {"interrupted": result.interrupted, "stopped_at_iteration": result.state.iteration - 1}
     summ = json.loads((out / "summary.json").read_text())

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -165,7 +166,19 @@ def _numbers(text: str) -> tuple[float, ...]:
         vals = tuple(float(v) for v in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"--gains must be numbers separated by commas, e.g. 1.2,0.05,0.6; got {text!r}") from None
+    if not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"--gains must be finite numbers, got {text!r}")
     return vals
+
+
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        v = -1
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}")
+    return v
 
 
 def _assignments(flag: str) -> Any:
@@ -296,7 +309,7 @@ def _common(p: argparse.ArgumentParser, method: bool = True) -> None:
                    "table as keyword arguments and returning a ctpg.Problem)")
     p.add_argument("--case", help=f"a built-in problem's preset ({_builtin_help('cases')}; default: the first)")
     p.add_argument("--config", metavar="FILE", help="TOML file merged over the problem's (case's) config")
-    p.add_argument("--seed", type=int, help="policy initialisation seed (default: config, 0)")
+    p.add_argument("--seed", type=_seed, help="policy initialisation seed (default: config, 0)")
     p.add_argument("--dtype", choices=["float64", "float32"], help="floating-point precision (default: float64)")
     if method:
         p.add_argument("--method", choices=list(METHOD_NAMES), help="gradient method (default: config; interpolating)")
@@ -358,7 +371,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("source", metavar="RUN_DIR|PROBLEM", help="a run directory, or a problem (with --gains/--params; "
                    "neither: its initial, untrained policy)")
     p.add_argument("--samples", type=int, required=True, metavar="N", help="number of sampled scenarios")
-    p.add_argument("--seed", type=int, default=0, help="sampling seed (same seed, same scenarios; default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="sampling seed (same seed, same scenarios; default 0)")
     p.add_argument("--case", help="a built-in problem's preset (PROBLEM only)")
     p.add_argument("--config", metavar="FILE", help="TOML: a [validation] table (ranges, peaks, ...) and, for a PROBLEM, "
                    "the problem's config as other commands take it")
@@ -389,11 +402,11 @@ def parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_reproduce)
 
     p = sub.add_parser("plot", help="regenerate a run directory's figures")
-    p.add_argument("run_dir", metavar="RUN_DIR")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="a run directory of ctpg train (its config.toml, history and parameters)")
     p.set_defaults(func=cmd_plot)
 
     p = sub.add_parser("analyse", help="frozen-point margins and closed-loop poles of a trained schedule at the problem's operating points")
-    p.add_argument("run_dir", metavar="RUN_DIR")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="a run directory with config.toml and params_best.npy")
     p.add_argument("--json", action="store_true", help="print the points and the worst cases as one JSON object")
     p.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/analysis)")
     p.add_argument("--grid", metavar="FILE", help="JSON or TOML file replacing axes of the problem's operating-point grid "
@@ -402,14 +415,14 @@ def parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_analyse)
 
     p = sub.add_parser("export", help="write the trained schedule out: schedule.json, a NumPy schedule.py, gain tables, export.md")
-    p.add_argument("run_dir", metavar="RUN_DIR")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="a run directory with config.toml and params_best.npy")
     p.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/export)")
     p.add_argument("--grid", metavar="FILE", help="JSON or TOML file with the table's axes: {input name: [increasing values]}")
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("bench", help="time every gradient method on the paper's ensemble")
     p.add_argument("--problem", choices=list(BUILTIN), default=DEFAULT, help=f"a built-in problem (default: {DEFAULT})")
-    p.add_argument("--repeats", type=int, default=5, metavar="N")
+    p.add_argument("--repeats", type=int, default=5, metavar="N", help="timed calls per method after one warm-up (default 5)")
     p.add_argument("--json", metavar="FILE", help="write the results as JSON")
     p.add_argument("--scenarios", type=int, metavar="N", help="use only the first N scenarios (quick check)")
     p.add_argument("--methods", type=lambda v: [m for m in v.split(",") if m], metavar="NAME,...",

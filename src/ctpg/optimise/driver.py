@@ -51,6 +51,9 @@ def minimise(
     committed iterate; returning True stops the run. Ctrl-C (``KeyboardInterrupt``)
     stops cleanly at the last committed iterate with ``interrupted=True``.
 
+    When every scenario fails at the initial point the run stops at once (``StopReason.ALL_FAILED``):
+    failed scenarios contribute no gradient, so no phase could move.
+
     ``target_J`` is a stopping rule: the run ends (finished, stop reason
     ``StopReason.TARGET_REACHED`` of the phase) at the first iterate with ``J <= target_J`` and no
     failed scenario.
@@ -79,10 +82,15 @@ def minimise(
         raise ValueError(f"target_J: must be a finite number or None, got {target_J!r}")
     drv = Driver(evaluate, state, callback, target_J)
     interrupted = False
+    start_iteration = state.iteration
     try:
         stopped = state.ev is None and drv.record("init", state.p, drv.evaluate(state.p))
         if drv.reached:
             state.stops.append(("init", StopReason.TARGET_REACHED))
+            state.done = True
+        n_all = getattr(evaluate, "n_scenarios", None)
+        if state.iteration == 1 and not state.done and n_all and state.ev.n_failed >= n_all:
+            state.stops.append(("init", StopReason.ALL_FAILED))  # every gradient is zero: no phase can move
             state.done = True
         while not stopped and not state.done:
             if state.phase_index >= len(phases):
@@ -105,6 +113,8 @@ def minimise(
             state.phase_iteration, state.phase_state = 0, None
     except KeyboardInterrupt:
         interrupted = True
+        # the evaluations of the iteration in flight are not committed: a resume makes them again
+        state.evaluations = state.history[-1].evaluations if state.history else 0
     best_p = state.best_p if state.best_p is not None else state.p
     return TrainResult(
         p_final=state.p,
@@ -115,4 +125,5 @@ def minimise(
         stops=list(state.stops),
         interrupted=interrupted,
         state=state,
+        new_iterations=state.iteration - start_iteration,
     )

@@ -21,6 +21,8 @@ class StopReason(enum.Enum):
     LINE_SEARCH_FAILED = "line search failed"
     TARGET_REACHED = "target J reached"
     STOPPED_BY_CALLBACK = "stopped by callback"
+    #: every scenario failed at the starting point: there is no gradient to follow
+    ALL_FAILED = "all scenarios failed at the initial point"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -98,6 +100,12 @@ class TrainResult:
     stops: list[tuple[str, StopReason]]
     interrupted: bool
     state: TrainState
+    #: iterations committed by this call (0: a resumed run that had nothing left to do)
+    new_iterations: int = 0
+
+    @property
+    def ran(self) -> bool:
+        return self.new_iterations > 0
 
     @property
     def stop_reasons(self) -> list[str]:
