@@ -174,6 +174,21 @@ def test_bad_schedule_and_target_named(call, message):
         call()
 
 
+def test_a_binary_config_file_is_named(tmp_path):
+    f = tmp_path / "config.toml"
+    f.write_bytes(b"\xff\xfe\x00\x01 not text")
+    with pytest.raises(ConfigError, match=r"config.toml: not a text file"):
+        cfgmod.read_toml(f)
+
+
+def test_a_plainly_typed_factory_argument_is_checked():
+    """pendulum_problem(hidden: int): 2.5 is refused by name, not truncated to 2."""
+    with pytest.raises(ConfigError, match=r"problem.hidden: expected an integer, got 2.5"):
+        cfgmod.build_problem(cfgmod.from_dict({"experiment": {"problem": "pendulum", "case": "default"}, "problem": {"hidden": 2.5}}))
+    assert cfgmod.build_problem(cfgmod.from_dict({"experiment": {"problem": "pendulum", "case": "default"},
+                                                  "problem": {"hidden": 3}})).n_params > 0
+
+
 def test_building_a_problem_never_changes_jax_s_dtype():
     """A config asking for float32 in a float64 process is refused with how to switch, not switched silently."""
     import jax

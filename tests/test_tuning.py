@@ -80,9 +80,33 @@ def test_user_problem_evaluates_simulates_and_plots(capsys, user_run, small_conf
     assert set(sim["per_scenario"][0]["final_state"]) == {"position", "velocity"}
     head = csv_path.read_text().splitlines()[0].split(",")
     assert head[:4] == ["scenario", "x0", "setpoint", "mass_scale"] and {"position", "force", "K_P", "y.position"} <= set(head)
+    assert len(set(head)) == len(head) and "r.setpoint" in head  # the reference beside the label of the same name
+    plot = tmp_path / "several.png"  # several scenarios: several figures beside the name given, no folder named several.png
+    assert cli.main(["simulate", SPEC, "--config", small_config, "--params", str(user_run), "--scenario", "x0=-0.5",
+                     "--plot", str(plot)]) == 0
+    assert not plot.exists() and (tmp_path / "several_output_history.png").is_file()
     (user_run / "figures" / "gain_history.png").unlink()
     assert cli.main(["plot", str(user_run)]) == 0
     assert (user_run / "figures" / "gain_history.png").exists()
+
+
+def test_load_run_needs_no_history(user_run, tmp_path):
+    """A run directory of a config and parameters alone (as examples/run_dir_from_params.py writes) loads, with no history."""
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    for name in ("config.toml", "params_best.npy", "params_final.npy"):
+        (bare / name).write_bytes((user_run / name).read_bytes())
+    run = ctpg.load_run(bare)
+    assert run.history == [] and run.problem is not None
+    np.testing.assert_array_equal(run.params_best, np.load(user_run / "params_best.npy"))
+
+
+def test_a_failing_factory_leaves_no_run_directory(tmp_path, capsys):
+    bad = tmp_path / "bad.py"
+    bad.write_text("def make_problem():\n    raise ValueError('the plant file has a typo')\n")
+    out = tmp_path / "runs" / "never"
+    assert cli.main(["train", f"{bad}:make_problem", "--out", str(out), "--no-progress"]) == 2
+    assert "the plant file has a typo" in capsys.readouterr().err and not out.exists()
 
 
 def test_load_run_round_trip(user_run):

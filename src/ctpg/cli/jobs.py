@@ -97,36 +97,42 @@ def train(
     if resume and not (out / "config.toml").exists():
         raise FileNotFoundError(f"{out} holds no run to resume (config.toml is missing)")
     primary = distributed.is_primary()  # other processes of a multi-process run only compute
+    created = primary and not out.exists()
     if primary:
         out.mkdir(parents=True, exist_ok=True)
-    with rundir.RunLock(out) if primary else contextlib.nullcontext():  # the config is read and written under the run's lock too
-        recorded = (out / "config.toml").read_text() if resume else None
-        if resume:
-            rundir.load_checkpoint(out, warn=lambda s: None)  # a usable checkpoint before the config changes
-            cfg = cfgmod.from_dict(cfgmod.read_toml(out / "config.toml"))
-            for section, keys in (resume_changes or {}).items():
-                bad = sorted(set(keys) - set(RESUMABLE_CHANGES.get(section, ())))
-                if bad:
-                    raise ValueError(f"--resume cannot change {', '.join(f'{section}.{k}' for k in bad)}")
-            if resume_changes:
-                cfg = cfg.replace(**resume_changes)
-        else:
-            refuse_existing_run(out)
-        assert cfg is not None
-        built = _build(cfg)
-        if primary and (resume_changes or not resume):
-            rundir.atomic_write_text(out / "config.toml", cfgmod.to_toml(cfg))
+    try:
+        with rundir.RunLock(out) if primary else contextlib.nullcontext():  # the config is read and written under the run's lock too
+            recorded = (out / "config.toml").read_text() if resume else None
+            if resume:
+                rundir.load_checkpoint(out, warn=lambda s: None)  # a usable checkpoint before the config changes
+                cfg = cfgmod.from_dict(cfgmod.read_toml(out / "config.toml"))
+                for section, keys in (resume_changes or {}).items():
+                    bad = sorted(set(keys) - set(RESUMABLE_CHANGES.get(section, ())))
+                    if bad:
+                        raise ValueError(f"--resume cannot change {', '.join(f'{section}.{k}' for k in bad)}")
+                if resume_changes:
+                    cfg = cfg.replace(**resume_changes)
+            else:
+                refuse_existing_run(out)
+            assert cfg is not None
+            built = _build(cfg)
+            if primary and (resume_changes or not resume):
+                rundir.atomic_write_text(out / "config.toml", cfgmod.to_toml(cfg))
 
-        def stop(rec: Record, st: TrainState) -> bool:
-            return stop_after is not None and st.iteration >= stop_after
+            def stop(rec: Record, st: TrainState) -> bool:
+                return stop_after is not None and st.iteration >= stop_after
 
-        result = tune_in(built.problem, out, method=built.method, phases=built.phases, callback=stop, resume=resume,
-                         progress=progress, checkpoint_every=cfg.output.checkpoint_every, figures=figures, log=log,
-                         target_J=cfg.training.target_J,
-                         summary_extra={"problem": cfg.experiment.problem, "case": cfg.experiment.case,
-                                     "schedule": cfg.experiment.schedule, "seed": cfg.experiment.seed})
-        if primary and recorded is not None and resume_changes and not result.ran:
-            rundir.atomic_write_text(out / "config.toml", recorded)  # nothing ran under the new caps: the record stays
+            result = tune_in(built.problem, out, method=built.method, phases=built.phases, callback=stop, resume=resume,
+                             progress=progress, checkpoint_every=cfg.output.checkpoint_every, figures=figures, log=log,
+                             target_J=cfg.training.target_J,
+                             summary_extra={"problem": cfg.experiment.problem, "case": cfg.experiment.case,
+                                         "schedule": cfg.experiment.schedule, "seed": cfg.experiment.seed})
+            if primary and recorded is not None and resume_changes and not result.ran:
+                rundir.atomic_write_text(out / "config.toml", recorded)  # nothing ran under the new caps: the record stays
+    except BaseException:
+        if created and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # a run that never started (a bad factory, say) leaves no empty folder behind
+        raise
     if not primary:
         return {"interrupted": result.interrupted, "stopped_at_iteration": result.state.iteration - 1}
     summ = json.loads((out / "summary.json").read_text())
@@ -270,16 +276,18 @@ def simulate_job(cfg: ExperimentConfig, *, gains: tuple[float, ...] | None = Non
         if len(prob.scenarios) == 1:
             point = ", ".join(f"{k} = {v:g}" for k, v in _labels(prob, 0).items())
             fig.single_simulation_plot(traj, names, Path(plot_path), title=f"{point} ({src})")
-        else:
-            fig.time_histories(traj, names, prob.scenarios.labels, Path(plot_path))
+        else:  # several figures: into a folder, or beside a file name given (x.png: x_output_history.png, ...)
+            target = Path(plot_path)
+            folder, prefix = (target.parent, f"{target.stem}_") if target.suffix else (target, "")
+            fig.time_histories(traj, names, prob.scenarios.labels, folder, prefix)
     return out
 
 
 def write_trajectory_csv(path: Path, problem: Problem, traj: Any) -> None:
     """Every signal at the save times, one block of rows per scenario, with its labels and status."""
     names = problem.names
-    cols = column_names(names)
     labels = list(problem.scenarios.labels)
+    cols = column_names(names, taken=["scenario", *labels, "status", "t_end", "t"])
     head = ["scenario", *labels, "status", "t_end", "t", *[c for c, _, _ in cols]]
     data = {"x": traj.x, "xc": traj.xc, "y": traj.y, "r": traj.r, "u": traj.u, "K": traj.K}
     lines = [",".join(head)]

@@ -120,11 +120,13 @@ class SignalNames:
         return f"{name} [{unit}]" if unit else name
 
 
-def column_names(names: SignalNames, groups: Sequence[str] = ("x", "xc", "y", "r", "u", "K")) -> list[tuple[str, str, int]]:
-    """``(column, group, index)`` for a table of signals: a name that an earlier group
-    already used gets the group as prefix (``y.h`` beside ``h``)."""
+def column_names(names: SignalNames, groups: Sequence[str] = ("x", "xc", "y", "r", "u", "K"),
+                 taken: Sequence[str] = ()) -> list[tuple[str, str, int]]:
+    """``(column, group, index)`` for a table of signals: a name that an earlier group, or a column of
+    ``taken`` (e.g. the scenario labels beside them), already used gets the group as prefix (``y.h``
+    beside ``h``)."""
     out: list[tuple[str, str, int]] = []
-    seen: set[str] = set()
+    seen: set[str] = set(taken)
     for g in groups:
         for i, n in enumerate(getattr(names, g)):
             col = n if n not in seen else f"{g}.{n}"

@@ -112,6 +112,13 @@ def call_factory(factory: Callable[..., Any], table: Mapping[str, Any], seed: in
     if "seed" not in kwargs and ("seed" in params or takes_any):
         kwargs["seed"] = seed
     try:
+        hints = typing.get_type_hints(factory)
+    except Exception:  # an annotation that does not resolve: nothing to check against
+        hints = {}
+    for key, value in kwargs.items():  # a plainly typed argument gets the value it says (hidden = 2.5 for an int is refused)
+        if hints.get(key) in (int, float, bool, str):
+            kwargs[key] = _coerce(f"problem.{key}", value, hints[key])
+    try:
         problem = factory(**kwargs)
     except ConfigError:
         raise
@@ -254,6 +261,8 @@ def read_toml(path: str | Path) -> dict[str, Any]:
             return tomllib.load(fh)
     except FileNotFoundError:
         raise ConfigError(f"config file not found: {path}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file (TOML is UTF-8 text)") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
 

@@ -1,0 +1,303 @@
+"""Run directories written as a tuning run goes, and read back.
+
+:class:`RunRecorder` is the observer (:class:`ctpg.optimise.tune.AbstractObserver`) that
+:func:`ctpg.optimise.tune.tune` is given to record a run: a description of the problem
+(``problem.json``), versions and git revision (``meta.json``), checkpoints (atomic, every
+``checkpoint_every`` iterations and at the end), the history, the parameters, a summary and
+figures. :func:`tune_in` is ``ctpg.tune`` with a run directory: it locks the folder, refuses to
+overwrite a run, loads the checkpoint of a run to continue (with the same history as an
+uninterrupted one) and runs the pure tuning with the recorder.
+
+:func:`load_run` gives a run directory back in Python as a :class:`Run`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ctpg.model.policies import flat_layout
+from ctpg.model.problem import Problem
+from ctpg.model.signals import describe
+from ctpg.optimise.phases import AbstractPhase
+from ctpg.optimise.records import Record, TrainResult, TrainState, stop_texts
+from ctpg.optimise.tune import AbstractObserver, tune
+from ctpg.reporting.progress import ConsoleProgress
+from ctpg.runs import rundir
+from ctpg.solve import distributed
+from ctpg.solve.ensemble import Ensemble
+from ctpg.solve.gradients import AbstractGradientMethod, Interpolating
+
+PROBLEM_FILE = "problem.json"
+
+
+class RunError(ValueError):
+    """A run directory is missing, holds another problem's run, or cannot be read."""
+
+
+def describe_problem(problem: Problem, method: AbstractGradientMethod, phases: Sequence[Any]) -> dict[str, Any]:
+    """A JSON-able description of a problem and its tuning set-up (``problem.json``)."""
+    s = problem.solver
+    sc = problem.scenarios
+    return {
+        "plant": type(problem.plant).__name__,
+        "structure": type(problem.structure).__name__,
+        "policy": type(problem.policy).__name__,
+        "n_x": problem.n_x, "n_xc": problem.n_xc, "n_u": int(problem.plant.n_u),
+        "n_gains": int(problem.structure.n_gains), "n_params": problem.n_params,
+        "dtype": str(problem.p0.dtype),
+        "n_scenarios": len(sc),
+        "scenario_labels": {k: sorted(set(np.round(v, 12).tolist())) for k, v in sc.labels.items()},
+        "plant_parameters": dict(zip(problem.parameters.names, problem.parameters.nominal)),
+        "t_span": list(problem.t_span),
+        "solver": {"solver": type(s.solver).__name__, "rtol": s.rtol, "atol": s.atol, "max_steps": s.max_steps,
+                   "dt0": s.dt0, "save_dt": s.save_dt},
+        "failure_cost": problem.failure_cost, "failure_gradient": problem.failure_gradient,
+        "method": {"name": method.name, **{f.name: getattr(method, f.name) for f in dataclasses.fields(method)}},
+        "phases": [{"name": ph.name, **dataclasses.asdict(ph)} for ph in phases],
+        "names": describe(problem.names),
+    }
+
+
+def _target_entries(history: list[Record], target_J: float | None) -> dict[str, Any]:
+    """``target_J``, and the evaluations (trials included) and seconds of iterations until the
+    first iterate with ``J <= target_J`` and no failed scenario (None if never)."""
+    if target_J is None:
+        return {}
+    hit = next((r for r in history if r.n_failed == 0 and r.J <= target_J), None)
+    return {"target_J": target_J, "evaluations_to_target": None if hit is None else hit.evaluations,
+            "time_to_target_s": None if hit is None else hit.wall_s}
+
+
+def summarise(result: TrainResult, compile_s: float, method: AbstractGradientMethod, problem: Problem,
+              phases: Sequence[AbstractPhase], extra: dict[str, Any] | None = None,
+              target_J: float | None = None) -> dict[str, Any]:
+    """The run's ``summary.json``: final/best J, iterations (in total and per phase,
+    ``<phase>_iterations``), evaluations, times, failures, stop reasons, and with a ``target_J`` the
+    evaluations and time it took to reach it."""
+    h = result.history
+    steps = [r.iter_s for r in h if r.phase != "init"]
+    return {
+        **(extra or {}),
+        "method": method.name,
+        "dtype": str(problem.p0.dtype),
+        "n_params": problem.n_params,
+        "n_scenarios": len(problem.scenarios),
+        "final_J": rundir.finite_or_none(result.J_final),  # none before the first evaluation
+        "best_J": rundir.finite_or_none(result.J_best),
+        "iterations": len(h),
+        **{f"{ph.name}_iterations": sum(r.phase == ph.name for r in h) for ph in phases},
+        "total_wall_s": h[-1].wall_s if h else 0.0,
+        "per_iteration_s": float(np.mean(steps)) if steps else 0.0,
+        "compile_s": compile_s,
+        "iterations_with_failures": sum(r.n_failed > 0 for r in h),
+        "failed_scenarios_total": sum(r.n_failed for r in h),
+        "function_evaluations": sum(r.evals for r in h),
+        **_target_entries(h, target_J),
+        "stop_reasons": stop_texts(result.stops),
+        "interrupted": result.interrupted,
+        "finished": result.state.done,
+    }
+
+
+def refuse_existing_run(out: Path) -> None:
+    """Raise :class:`RunError` when ``out`` already holds a run (a new run must not overwrite it)."""
+    if (Path(out) / rundir.CHECKPOINT).exists():
+        raise RunError(f"{out} already holds a run; resume it or choose another folder")
+
+
+class RunRecorder(AbstractObserver):
+    """Writes a run directory as the run goes (see the module docstring).
+
+    Arguments:
+        out: the run directory (created by :func:`tune_in`).
+        resume: the run continues the checkpoint in ``out``.
+        checkpoint_every: iterations between checkpoints (1 to 50); one is also written at the end.
+        figures: draw the run's figures into ``out/figures`` at the end.
+        summary_extra: entries added to ``summary.json`` (e.g. the config's case).
+        target_J: recorded with the evaluations and time to reach it.
+        log: where one-line messages go.
+    """
+
+    def __init__(self, out: Path, *, resume: bool, checkpoint_every: int, figures: bool, summary_extra: dict[str, Any] | None,
+                 target_J: float | None, log: Callable[[str], None]):
+        if not 1 <= int(checkpoint_every) <= 50:
+            raise ValueError(f"checkpoint_every: must be in 1..50, got {checkpoint_every}")
+        self.out, self.resume, self.checkpoint_every, self.figures = Path(out), resume, checkpoint_every, figures
+        self.summary_extra, self.target_J, self.log = summary_extra, target_J, log
+
+    def begin(self, problem: Problem, method: AbstractGradientMethod, phases: Sequence[AbstractPhase], ensemble: Ensemble,
+              state: TrainState | None) -> None:
+        self.problem, self.method, self.phases = problem, method, list(phases)
+        description = {**describe_problem(problem, method, phases), "n_devices": ensemble.n_devices}
+        if self.resume:
+            _check_same_problem(self.out, description, self.log)
+            self.log(f"resuming {self.out} at iteration {state.iteration if state is not None else 0}")
+        else:
+            rundir.write_json(self.out / PROBLEM_FILE, description)
+            self.log(f"run directory: {self.out}")
+        name = "meta.json" if not self.resume else f"meta-resume-{time.strftime('%Y%m%d-%H%M%S')}.json"
+        rundir.write_json(self.out / name, rundir.meta({"resumed": self.resume, "dtype": description["dtype"],
+                                                        "processes": distributed.process_count()}))
+
+    def compiled(self, compile_s: float) -> None:
+        pass
+
+    def iterate(self, record: Record, state: TrainState) -> bool:
+        if state.iteration % self.checkpoint_every == 0:
+            rundir.save_checkpoint(self.out, state)
+        return False
+
+    def end(self, result: TrainResult, compile_s: float) -> None:
+        out, problem = self.out, self.problem
+        rundir.save_checkpoint(out, result.state)
+        rundir.save_params(out, result.p_final, result.p_best, [list(x) for x in flat_layout(problem.policy)])
+        rundir.atomic_write_text(out / "history.csv", rundir.history_csv(result.history))
+        rundir.write_json(out / "summary.json", summarise(result, compile_s, self.method, problem, self.phases, self.summary_extra,
+                                                          self.target_J))
+        if self.figures and not result.interrupted:
+            from ctpg.reporting import figures as fig  # matplotlib only when figures are drawn
+
+            try:
+                fig.run_figures(problem, result.p_best, result.history, out / "figures")
+            except KeyboardInterrupt:  # the run itself is complete and saved
+                self.log(f"figures interrupted; draw them with: ctpg plot {out}")
+
+    def close(self) -> None:
+        pass
+
+
+def tune_in(
+    problem: Problem,
+    run_dir: str | Path,
+    *,
+    method: AbstractGradientMethod | None = None,
+    phases: Sequence[AbstractPhase],
+    callback: Callable[[Record, TrainState], bool | None] | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    checkpoint_every: int = 50,
+    figures: bool = True,
+    p0: Any = None,
+    summary_extra: dict[str, Any] | None = None,
+    log: Callable[[str], None] = lambda s: print(s, file=sys.stderr),
+    target_J: float | None = None,
+) -> TrainResult:
+    """``ctpg.tune`` with a run directory (the arguments are :func:`ctpg.tune`'s).
+
+    In a multi-process run (:mod:`ctpg.solve.distributed`) every process calls it alike and reads
+    the checkpoint (a multi-process resume needs a shared file system); only process 0 writes
+    ``run_dir``, shows progress and logs.
+
+    Raises:
+        RunError: ``resume`` without a usable checkpoint in ``run_dir`` (the newest is verified and
+            the previous one used, with a warning, when it does not), a checkpoint of another
+            problem (parameter or scenario count), or a new run into a folder that already holds one.
+        ctpg.runs.rundir.RunLockedError: another live process is writing ``run_dir``.
+    """
+    method = Interpolating() if method is None else method
+    out = Path(run_dir)
+    primary = distributed.is_primary()  # in a multi-process run, process 0 alone writes and prints
+    if not primary:
+        progress, figures, log = False, False, lambda s: None
+    if not resume:
+        refuse_existing_run(out)
+    if primary:
+        out.mkdir(parents=True, exist_ok=True)
+    with rundir.RunLock(out) if primary else contextlib.nullcontext():
+        state = None
+        if resume:
+            try:
+                state = rundir.load_checkpoint(out, warn=log)
+            except rundir.CheckpointError as exc:
+                raise RunError(str(exc)) from None
+        observers: list[AbstractObserver] = []
+        if primary:
+            observers.append(RunRecorder(out, resume=resume, checkpoint_every=checkpoint_every, figures=figures,
+                                         summary_extra=summary_extra, target_J=target_J, log=log))
+        observers.append(ConsoleProgress(log, enabled=progress))
+        return tune(problem, method=method, phases=phases, callback=callback, state=state, p0=p0, target_J=target_J,
+                    observers=observers)
+
+
+def _check_same_problem(out: Path, description: dict[str, Any], log: Callable[[str], None]) -> None:
+    """Refuse a checkpoint of another problem; warn when the ensemble is split over another number
+    of devices than when the run started (the continued history then agrees to rounding, not bit
+    for bit: the lockstep batches differ)."""
+    path = out / PROBLEM_FILE
+    if not path.exists():
+        return
+    old = json.loads(path.read_text())
+    for key in ("n_params", "n_scenarios", "n_x", "n_gains"):
+        if old.get(key) != description[key]:
+            raise RunError(f"{out} holds a run of another problem: {key} = {old.get(key)} there, {description[key]} here")
+    n_old, n = old.get("n_devices"), description["n_devices"]
+    if n_old is not None and n_old != n:
+        log(f"warning: {out} was trained on {n_old} device(s), this process splits the ensemble over {n}; "
+            "the continued history agrees to rounding, not bit for bit (set XLA_FLAGS=--xla_force_host_platform_device_count="
+            f"{n_old} for an exact continuation)")
+
+
+@dataclasses.dataclass
+class Run:
+    """A run directory read back (:func:`load_run`).
+
+    ``problem`` is rebuilt from the run's ``config.toml`` when the run came from a config
+    (the command-line tool), or is the ``problem`` given to :func:`load_run`; ``None``
+    otherwise (``description`` still tells what it was).
+    """
+
+    path: Path
+    problem: Problem | None
+    params_best: np.ndarray
+    params_final: np.ndarray
+    history: list[Record]
+    summary: dict[str, Any]
+    description: dict[str, Any]
+    config: Any = None
+
+    @property
+    def policy(self) -> Any:
+        """The policy module at the best parameters (needs :attr:`problem`)."""
+        if self.problem is None:
+            raise RunError(f"{self.path}: the problem is not known; pass problem= to load_run")
+        import jax.numpy as jnp
+
+        return self.problem.policy_at(jnp.asarray(self.params_best, self.problem.p0.dtype))
+
+
+def load_run(path: str | Path, problem: Problem | None = None) -> Run:
+    """Read the run directory ``path``: parameters, history, summary and the problem.
+
+    Raises :class:`RunError` when ``path`` is not a run directory, :class:`ValueError` when its
+    parameters do not fit ``problem``.
+    """
+    from ctpg.runs import config as cfgmod
+
+    out = Path(path)
+    if not (out / "params_best.npy").exists():
+        raise RunError(f"{out} is not a finished or stopped run directory (params_best.npy is missing)")
+    config = None
+    if problem is None and (out / "config.toml").exists():
+        config = cfgmod.from_dict(cfgmod.read_toml(out / "config.toml"))
+        problem = cfgmod.build(config).problem
+    n = None if problem is None else problem.n_params
+    desc_path = out / PROBLEM_FILE
+    return Run(
+        path=out,
+        problem=problem,
+        params_best=rundir.load_params(out / "params_best.npy", n),
+        params_final=rundir.load_params(out / "params_final.npy", n),
+        history=rundir.read_history(out / "history.csv") if (out / "history.csv").exists() else [],
+        summary=json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {},
+        description=json.loads(desc_path.read_text()) if desc_path.exists() else {},
+        config=config,
+    )
