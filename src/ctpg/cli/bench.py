@@ -44,11 +44,12 @@ import jax
 import numpy as np
 
 from ctpg.model.problem import Problem
+from ctpg.reporting.files import atomic_write_text
 from ctpg.reporting.text import fmt
 from ctpg.runs import rundir
 from ctpg.solve.ensemble import Ensemble, EnsembleResult, check_parameters
 from ctpg.solve.gradients import Direct, GradientMethod, Interpolating
-from ctpg.solve.results import STATUS_NAMES
+from ctpg.solve.results import STATUS_NAMES, finite_or_none
 
 REFERENCE_RTOL = 1e-10
 REFERENCE_ATOL = 1e-12
@@ -74,7 +75,7 @@ def _sanitise(obj: Any) -> Any:
     if isinstance(obj, (int, np.integer)):
         return int(obj)
     if isinstance(obj, (float, np.floating)):
-        return rundir.finite_or_none(obj)
+        return finite_or_none(obj)
     if isinstance(obj, np.ndarray):
         return _sanitise(obj.tolist())
     return obj
@@ -296,6 +297,6 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         path = Path(args.json)
         path.parent.mkdir(parents=True, exist_ok=True)
-        rundir.atomic_write_text(path, to_json(full))
+        atomic_write_text(path, to_json(full))
         print(f"wrote {path}")
     return 0

@@ -28,6 +28,7 @@ from ctpg.model.signals import column_names
 from ctpg.optimise.records import Record, TrainState
 from ctpg.reporting.analysis import write_analysis
 from ctpg.reporting.export import write_export
+from ctpg.reporting.files import atomic_write_text
 from ctpg.reporting.progress import bar as progress_bar
 from ctpg.reporting.validation import _slug, write_validation
 from ctpg.runs import config as cfgmod
@@ -40,7 +41,7 @@ from ctpg.signoff.montecarlo import Controller, Replay, ValidationError, Validat
 from ctpg.signoff.operating_points import operating_points
 from ctpg.solve import distributed
 from ctpg.solve.ensemble import Ensemble
-from ctpg.solve.results import STATUS_NAMES
+from ctpg.solve.results import STATUS_NAMES, finite_or_none
 
 
 def _log(s: str) -> None:
@@ -117,7 +118,7 @@ def train(
             assert cfg is not None
             built = _build(cfg)
             if primary and (resume_changes or not resume):
-                rundir.atomic_write_text(out / "config.toml", cfgmod.to_toml(cfg))
+                atomic_write_text(out / "config.toml", cfgmod.to_toml(cfg))
 
             def stop(rec: Record, st: TrainState) -> bool:
                 return stop_after is not None and st.iteration >= stop_after
@@ -128,7 +129,7 @@ def train(
                              summary_extra={"problem": cfg.experiment.problem, "case": cfg.experiment.case,
                                          "schedule": cfg.experiment.schedule, "seed": cfg.experiment.seed})
             if primary and recorded is not None and resume_changes and not result.ran:
-                rundir.atomic_write_text(out / "config.toml", recorded)  # nothing ran under the new caps: the record stays
+                atomic_write_text(out / "config.toml", recorded)  # nothing ran under the new caps: the record stays
     except BaseException:
         if created and out.is_dir() and not any(out.iterdir()):
             out.rmdir()  # a run that never started (a bad factory, say) leaves no empty folder behind
@@ -207,7 +208,7 @@ def evaluate(cfg: ExperimentConfig, *, params: str | None = None, init: str | No
                 "status": STATUS_NAMES[int(status[j])],
                 "fwd_steps": int(ps.fwd_accepted[j] + ps.fwd_rejected[j]),
                 "bwd_steps": int(ps.bwd_accepted[j] + ps.bwd_rejected[j]),
-                **({"x0_error": rundir.finite_or_none(float(ps.x0_error[j]))} if built.method.name == "backsolve" else {}),
+                **({"x0_error": finite_or_none(float(ps.x0_error[j]))} if built.method.name == "backsolve" else {}),
             }
             for j in range(len(prob.scenarios))
         ],
@@ -257,12 +258,12 @@ def simulate_job(cfg: ExperimentConfig, *, gains: tuple[float, ...] | None = Non
         "per_scenario": [
             {
                 **_labels(prob, j),
-                "cost": rundir.finite_or_none(float(traj.cost[j])),
+                "cost": finite_or_none(float(traj.cost[j])),
                 "failed": bool(traj.status[j] != 0),
                 "status": STATUS_NAMES[int(traj.status[j])],
                 "status_code": int(traj.status[j]),
-                "t_end": rundir.finite_or_none(float(traj.t_end[j])),
-                "final_state": {n: rundir.finite_or_none(float(v)) for n, v in zip(names.x, traj.final_state[j])},
+                "t_end": finite_or_none(float(traj.t_end[j])),
+                "final_state": {n: finite_or_none(float(v)) for n, v in zip(names.x, traj.final_state[j])},
             }
             for j in range(len(prob.scenarios))
         ],
@@ -296,7 +297,7 @@ def write_trajectory_csv(path: Path, problem: Problem, traj: Any) -> None:
                  STATUS_NAMES[int(traj.status[j])].replace(" ", "_"), repr(float(traj.t_end[j]))]
         for i, t in enumerate(traj.t):
             lines.append(",".join([*fixed, repr(float(t)), *(repr(float(data[g][j, i, k])) for _, g, k in cols)]))
-    rundir.atomic_write_text(path, "\n".join(lines) + "\n")
+    atomic_write_text(path, "\n".join(lines) + "\n")
 
 
 # ------------------------------------------------------------------- reproduce
@@ -330,7 +331,7 @@ def reproduce(out: Path, *, problem: str = cfgmod.DEFAULT, cases: tuple[str, ...
     first = cases[0]
     for png in (out / first / "figures").glob("*.png"):
         shutil.copy(png, out / f"{first}_{png.name}")
-    rundir.atomic_write_text(out / "table.md", results_table(summaries, paper))
+    atomic_write_text(out / "table.md", results_table(summaries, paper))
     return out / "table.md"
 
 

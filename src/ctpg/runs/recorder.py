@@ -30,11 +30,13 @@ from ctpg.model.signals import describe
 from ctpg.optimise.phases import AbstractPhase
 from ctpg.optimise.records import Record, TrainResult, TrainState, stop_texts
 from ctpg.optimise.tune import AbstractObserver, tune
+from ctpg.reporting.files import atomic_write_text, write_json
 from ctpg.reporting.progress import ConsoleProgress
 from ctpg.runs import rundir
 from ctpg.solve import distributed
 from ctpg.solve.ensemble import Ensemble
 from ctpg.solve.gradients import AbstractGradientMethod, Interpolating
+from ctpg.solve.results import finite_or_none
 
 PROBLEM_FILE = "problem.json"
 
@@ -91,8 +93,8 @@ def summarise(result: TrainResult, compile_s: float, method: AbstractGradientMet
         "dtype": str(problem.p0.dtype),
         "n_params": problem.n_params,
         "n_scenarios": len(problem.scenarios),
-        "final_J": rundir.finite_or_none(result.J_final),  # none before the first evaluation
-        "best_J": rundir.finite_or_none(result.J_best),
+        "final_J": finite_or_none(result.J_final),  # none before the first evaluation
+        "best_J": finite_or_none(result.J_best),
         "iterations": len(h),
         **{f"{ph.name}_iterations": sum(r.phase == ph.name for r in h) for ph in phases},
         "total_wall_s": h[-1].wall_s if h else 0.0,
@@ -142,10 +144,10 @@ class RunRecorder(AbstractObserver):
             _check_same_problem(self.out, description, self.log)
             self.log(f"resuming {self.out} at iteration {state.iteration if state is not None else 0}")
         else:
-            rundir.write_json(self.out / PROBLEM_FILE, description)
+            write_json(self.out / PROBLEM_FILE, description)
             self.log(f"run directory: {self.out}")
         name = "meta.json" if not self.resume else f"meta-resume-{time.strftime('%Y%m%d-%H%M%S')}.json"
-        rundir.write_json(self.out / name, rundir.meta({"resumed": self.resume, "dtype": description["dtype"],
+        write_json(self.out / name, rundir.meta({"resumed": self.resume, "dtype": description["dtype"],
                                                         "processes": distributed.process_count()}))
 
     def compiled(self, compile_s: float) -> None:
@@ -160,8 +162,8 @@ class RunRecorder(AbstractObserver):
         out, problem = self.out, self.problem
         rundir.save_checkpoint(out, result.state)
         rundir.save_params(out, result.p_final, result.p_best, [list(x) for x in flat_layout(problem.policy)])
-        rundir.atomic_write_text(out / "history.csv", rundir.history_csv(result.history))
-        rundir.write_json(out / "summary.json", summarise(result, compile_s, self.method, problem, self.phases, self.summary_extra,
+        atomic_write_text(out / "history.csv", rundir.history_csv(result.history))
+        write_json(out / "summary.json", summarise(result, compile_s, self.method, problem, self.phases, self.summary_extra,
                                                           self.target_J))
         if self.figures and not result.interrupted:
             from ctpg.reporting import figures as fig  # matplotlib only when figures are drawn

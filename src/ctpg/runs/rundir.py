@@ -27,7 +27,6 @@ import dataclasses
 import hashlib
 import io
 import json
-import math
 import os
 import pickle
 import platform
@@ -43,8 +42,7 @@ from typing import Any
 import numpy as np
 
 from ctpg.optimise.records import Record, StopReason, TrainState
-from ctpg.reporting.files import atomic_write_bytes, atomic_write_text, write_json
-from ctpg.solve.results import finite_or_none
+from ctpg.reporting.files import atomic_write_bytes, write_json
 
 PACKAGES = ("ctpg", "jax", "jaxlib", "diffrax", "equinox", "optax", "optimistix", "numpy", "scipy", "matplotlib", "tqdm")
 HISTORY_FIELDS = [f.name for f in dataclasses.fields(Record)]
