@@ -122,3 +122,22 @@ def test_a_damaged_checkpoint_is_not_kept_as_the_previous_one(tmp_path):
     rundir.save_checkpoint(tmp_path, TrainState(p=np.arange(3.0), iteration=6))
     (tmp_path / "checkpoint.pkl").write_bytes(b"damaged again")
     assert rundir.load_checkpoint(tmp_path, warn=lambda s: None).iteration == 4  # still the good one
+
+
+@pytest.mark.slow
+def test_a_run_stopped_by_the_flat_layout_resumes_with_the_same_history(tmp_path):
+    """tests/data/run_43be9ee: a pendulum run stopped at iteration 2 by revision 43be9ee (its checkpoint pickles
+    ctpg.training.TrainState with the stop reasons as text). It resumes here with the history of an uninterrupted run."""
+    import shutil
+    from pathlib import Path
+
+    from ctpg.cli import main as cli
+
+    old = Path(__file__).parent / "data" / "run_43be9ee"
+    run = tmp_path / "old"
+    shutil.copytree(old, run)
+    assert cli.main(["train", "pendulum", "--resume", "--out", str(run), "--no-progress", "--no-figures"]) == 0
+    new = tmp_path / "new"
+    assert cli.main(["train", "pendulum", "--config", str(old / "config.toml"), "--out", str(new), "--no-progress", "--no-figures"]) == 0
+    rows = lambda d: [(r.iteration, r.phase, r.J, r.evaluations) for r in rundir.read_history(d / "history.csv")]
+    assert rows(run) == rows(new) and len(rows(new)) == 6
