@@ -65,6 +65,7 @@ def test_pendulum_gradient_matches_fd_of_own_cost(pendulum_tight, pendulum_p, na
         assert g @ d == pytest.approx(fd, rel=1e-7, abs=1e-10)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["interpolating", ADAPTIVE_INTERPOLATING, "quadrature", "backsolve"])
 def test_pendulum_adjoints_match_direct_tight(pendulum_tight, pendulum_p, name):
     """Case (b) under vmap, with terminal cost and regulariser, at rtol 1e-10."""
