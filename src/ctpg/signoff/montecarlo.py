@@ -263,7 +263,7 @@ def simulate(problem: Problem, p: Any, scenarios: Scenarios, settings: Validatio
             prob.names.find(s)
         except ValueError as exc:
             raise ValidationError(f"validation.peaks: {exc}") from None
-    ts = _metric_times(prob)
+    ts = save_times(prob)
     n, chunk = len(scenarios), min(settings.chunk, len(scenarios))
     fn = _chunk_function(problem, prob, settings.peaks, chunk, ts)
     x0, r, theta = (np.asarray(a) for a in prob.scenario_arrays())
@@ -286,10 +286,6 @@ def simulate(problem: Problem, p: Any, scenarios: Scenarios, settings: Validatio
     for k, s in enumerate(settings.peaks):
         metrics[f"peak_{s}"] = np.where(ok, cat["peaks"][:, k], np.nan)
     return Results(label, cat["cost"].astype(float), cat["status"].astype(int), cat["t_end"].astype(float), metrics)
-
-
-def _metric_times(problem: Problem) -> np.ndarray:
-    return save_times(problem)
 
 
 # ---------------------------------------------------------------- metrics
