@@ -175,3 +175,61 @@ def test_tune_with_a_target_records_evaluations_and_time_to_it(tmp_path, tiny):
     assert summ["time_to_target_s"] == res.history[-1].wall_s
     rows = (d / "history.csv").read_text().splitlines()
     assert rows[0].split(",")[-1] == "evaluations" and [int(r.split(",")[-1]) for r in rows[1:]] == [1, 2, 3]
+
+
+def test_resume_refuses_a_changed_plant_file_and_accepts_it_on_request(tmp_path, capsys):
+    """The issue's fault: the plant file of a run edited (mass 1 -> 5) between stop and resume."""
+    import sys
+
+    plant = tmp_path / "plant.py"
+    plant.write_text(TEMPLATE.read_text())
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[problem]\nsetpoints = [1.0]\nx0 = [0.0]\nhidden = 2\n[adam]\niterations = 4\n[bfgs]\niterations = 0\n")
+    out, spec = tmp_path / "run", f"{plant}:make_problem"
+    assert cli.main(["train", spec, "--config", str(cfg), "--out", str(out), "--no-progress", "--no-figures", "--stop-after", "3"]) == 0
+    old_best = json.loads((out / "summary.json").read_text())["best_J"]
+    plant.write_text(plant.read_text().replace("mass: float = 1.0", "mass: float = 5.0"))
+    for name in [m for m in sys.modules if m.startswith("ctpg_user_problem_")]:
+        del sys.modules[name]  # as a new process would, read the edited file
+    capsys.readouterr()
+    assert cli.main(["train", spec, "--resume", "--out", str(out), "--no-progress", "--no-figures"]) == 2
+    err = capsys.readouterr().err
+    assert "plant_fields.mass: 1.0 there, 5.0 here" in err and f"{plant}: the file changed since the run started" in err
+    assert "--accept-changes" in err and len(rundir.read_history(out / "history.csv")) == 3  # nothing ran
+    assert cli.main(["train", spec, "--resume", "--out", str(out), "--no-progress", "--no-figures", "--accept-changes"]) == 0
+    summ = json.loads((out / "summary.json").read_text())
+    (entry,) = summ["accepted_changes"]
+    assert entry["iteration"] == 3 and len(entry["changes"]) == 3 and "cost at the checkpointed parameters" in entry["changes"][2]
+    assert summ["best_J"] > old_best  # the best iterate is the changed problem's, not the old plant's
+    assert cli.main(["train", spec, "--resume", "--out", str(out), "--no-progress", "--no-figures"]) == 0  # the change is the record now
+
+
+def test_resume_refuses_a_problem_whose_cost_changed_where_nothing_else_shows_it(tmp_path, tiny):
+    import dataclasses
+
+    def weighted(w):
+        base = tiny.cost.running
+        return tiny.with_(cost=dataclasses.replace(tiny.cost, running=lambda *a: w * base(*a)))
+
+    d, phases, quiet = tmp_path / "run", (ctpg.Adam(iterations=3),), dict(progress=False, figures=False, log=lambda s: None)
+    ctpg.tune(weighted(1.0), phases=phases, run_dir=d, checkpoint_every=1, callback=lambda rec, st: st.iteration >= 2, **quiet)
+    with pytest.raises(ctpg.RunError, match=r"cost at the checkpointed parameters \(iteration 1\) is .* here, .* when recorded"):
+        ctpg.tune(weighted(2.0), phases=phases, run_dir=d, resume=True, **quiet)
+    assert len(rundir.read_history(d / "history.csv")) == 2
+    res = ctpg.tune(weighted(1.0), phases=phases, run_dir=d, resume=True, **quiet)
+    assert len(res.history) == 4 and res.state.done
+
+
+def test_changes_compare_what_a_resume_must_keep():
+    from ctpg.runs.recorder import changes
+
+    old = {"n_params": 3, "phases": [{"name": "adam", "iterations": 5, "learning_rate": 0.01}], "n_devices": 1,
+           "sources": {"/a.py": "1", "/b.py": "2"}, "solver": {"rtol": 1e-3}}
+    new = {"n_params": 3, "phases": [{"name": "adam", "iterations": 9, "learning_rate": 0.01}], "n_devices": 2,
+           "sources": {"/a.py": "1", "/b.py": "2"}, "solver": {"rtol": 1e-3}, "plant_fields": {"m": 1.0}}
+    assert changes(old, new) == []  # iteration caps and device count may change; a key the old run lacks is not compared
+    new["phases"][0]["learning_rate"] = 0.02
+    new["sources"] = {"/a.py": "1", "/c.py": "3"}
+    new["solver"] = {"rtol": 1e-6}
+    assert changes(old, new) == ["phases[0].learning_rate: 0.01 there, 0.02 here",
+                                 "/b.py: no longer part of the problem", "/c.py: a new source file", "solver.rtol: 0.001 there, 1e-06 here"]

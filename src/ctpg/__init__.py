@@ -89,6 +89,7 @@ def tune(
     summary_extra: "dict[str, _Any] | None" = None,
     log: "_Callable[[str], None]" = lambda s: print(s, file=_sys.stderr),
     target_J: float | None = None,
+    accept_changes: bool = False,
 ) -> TrainResult:
     """Tune the policy of ``problem`` (paper, Algorithm 2) and, with ``run_dir``, record the run.
 
@@ -108,7 +109,10 @@ def tune(
             only process 0 writes ``run_dir``, shows progress and logs.
         callback: ``callback(record, state)`` after every iterate; returning True stops
             the run cleanly (a later ``resume=True`` continues it).
-        resume: continue the run in ``run_dir`` from its checkpoint.
+        resume: continue the run in ``run_dir`` from its checkpoint. The problem must be the one
+            the run was started with (its description, the plant's and structure's fields, the
+            user's source files, the cost at the checkpointed parameters), else :class:`RunError`
+            (``ResumeMismatch``) names what changed.
         progress: show the compile messages and a progress bar (iteration, phase, J, gradient
             norm, s/it, failures); default: with a ``run_dir`` only.
         checkpoint_every: iterations between checkpoints (1 to 50); one is also written at the end.
@@ -118,6 +122,8 @@ def tune(
         log: where one-line messages go (default: standard error).
         target_J: stop at the first iterate with ``J <= target_J`` and no failed scenario;
             ``summary.json`` then records ``evaluations_to_target`` and ``time_to_target_s``.
+        accept_changes: resume even though the problem changed; the change is recorded in
+            ``problem.json`` and ``summary.json`` (``accepted_changes``).
 
     Returns:
         :class:`ctpg.optimise.records.TrainResult` (``interrupted`` is True after Ctrl-C).
@@ -136,7 +142,7 @@ def tune(
 
         return tune_in(problem, run_dir, method=method, phases=phases, callback=callback, resume=resume,
                        progress=True if progress is None else progress, checkpoint_every=checkpoint_every, figures=figures,
-                       p0=p0, summary_extra=summary_extra, log=log, target_J=target_J)
+                       p0=p0, summary_extra=summary_extra, log=log, target_J=target_J, accept_changes=accept_changes)
     if resume:
         from ctpg.runs.recorder import RunError
 

@@ -83,8 +83,12 @@ def train(
     progress: bool = True,
     figures: bool = True,
     log: Callable[[str], None] = _log,
+    accept_changes: bool = False,
 ) -> dict[str, Any]:
     """Train the config's policy (Algorithm 2) into the run directory ``out``.
+
+    The factory's file is part of the run's fingerprint; a resume of a changed problem is refused
+    unless ``accept_changes`` (:func:`ctpg.runs.recorder.tune_in`).
 
     ``resume`` continues from ``out/checkpoint.pkl`` with ``out/config.toml`` (``cfg`` is
     then ignored); ``resume_changes`` may raise or lower the phases' iteration caps
@@ -125,7 +129,8 @@ def train(
 
             result = tune_in(built.problem, out, method=built.method, phases=built.phases, callback=stop, resume=resume,
                              progress=progress, checkpoint_every=cfg.output.checkpoint_every, figures=figures, log=log,
-                             target_J=cfg.training.target_J,
+                             target_J=cfg.training.target_J, sources=cfgmod.factory_files(cfg.experiment.problem),
+                             accept_changes=accept_changes,
                              summary_extra={"problem": cfg.experiment.problem, "case": cfg.experiment.case,
                                          "schedule": cfg.experiment.schedule, "seed": cfg.experiment.seed})
             if primary and recorded is not None and resume_changes and not result.ran:

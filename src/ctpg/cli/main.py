@@ -128,8 +128,10 @@ def cmd_train(args: argparse.Namespace) -> int:
             case += f"-{cfg.experiment.schedule}"
         out = Path(args.out) if args.out else Path("runs") / f"{_run_name(args.problem)}{case}-{time.strftime('%Y%m%d-%H%M%S')}"
     _sigterm_as_interrupt()
+    if args.accept_changes and not args.resume:
+        raise ValueError("--accept-changes goes with --resume (it lets a run continue on a changed problem)")
     summ = experiment.train(cfg, out, resume=args.resume, resume_changes=changes, stop_after=args.stop_after,
-                            progress=not args.no_progress, figures=not args.no_figures)
+                            progress=not args.no_progress, figures=not args.no_figures, accept_changes=args.accept_changes)
     if "final_J" not in summ:  # another process than 0 of a multi-process run: process 0 reports
         return EXIT_INTERRUPTED if summ["interrupted"] else 0
     print(f"run directory: {out}")
@@ -334,6 +336,9 @@ def parser() -> argparse.ArgumentParser:
                    "default: the first, the paper's Table 2; fast: the paper's J in fewer evaluations, see docs/benchmarks.md)")
     p.add_argument("--resume", action="store_true",
                    help="continue the run in --out with its own config; only --adam-iters/--bfgs-iters may change (extend a finished run)")
+    p.add_argument("--accept-changes", action="store_true",
+                   help="with --resume: continue even though the problem changed since the run started (its plant file, "
+                   "fields or the cost at the checkpoint); the change is recorded in problem.json and summary.json")
     p.add_argument("--stop-after", type=int, metavar="N", help="stop cleanly after N iterations (continue later with --resume)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-figures", action="store_true", help="skip the figures at the end (draw them later with ctpg plot RUN_DIR)")

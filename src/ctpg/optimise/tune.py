@@ -87,11 +87,6 @@ def tune(
     method = Interpolating() if method is None else method
     phases = list(phases)
     ensemble = Ensemble(problem, method)
-    for ob in observers:
-        ob.begin(problem, method, phases, ensemble, state)
-    compile_s = ensemble.compile()
-    for ob in observers:
-        ob.compiled(compile_s)
 
     def on_iterate(rec: Record, st: TrainState) -> bool:
         stop = [ob.iterate(rec, st) for ob in observers]
@@ -99,6 +94,11 @@ def tune(
 
     start = np.asarray(problem.p0 if p0 is None else p0, dtype=float)
     try:
+        for ob in observers:
+            ob.begin(problem, method, phases, ensemble, state)
+        compile_s = ensemble.compile()
+        for ob in observers:
+            ob.compiled(compile_s)
         result = minimise(ensemble_evaluator(ensemble), start, phases, callback=on_iterate, state=state, target_J=target_J)
         for ob in reversed(observers):  # unwound in reverse, as nested context managers are
             ob.end(result, compile_s)

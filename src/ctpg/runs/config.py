@@ -91,6 +91,15 @@ def resolve_system(spec: str) -> System:
     return System(factory=obj, name=spec)
 
 
+def factory_files(spec: str) -> list[Path]:
+    """The file of the system ``spec``'s factory (part of a run's fingerprint), if it has one."""
+    try:
+        f = inspect.getsourcefile(resolve_system(spec).factory)
+    except TypeError:
+        return []
+    return [Path(f)] if f else []
+
+
 def resolve_factory(spec: str) -> Callable[..., Any]:
     """The problem factory of the system ``spec`` (:func:`resolve_system`)."""
     return resolve_system(spec).factory

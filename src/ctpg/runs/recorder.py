@@ -15,8 +15,12 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
+import inspect
 import json
+import math
 import sys
+import sysconfig
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -45,8 +49,20 @@ class RunError(ValueError):
     """A run directory is missing, holds another problem's run, or cannot be read."""
 
 
-def describe_problem(problem: Problem, method: AbstractGradientMethod, phases: Sequence[Any]) -> dict[str, Any]:
-    """A JSON-able description of a problem and its tuning set-up (``problem.json``)."""
+class ResumeMismatch(RunError):
+    """A resume with a problem other than the one the run was started with (:func:`changes`, or
+    another cost at the checkpointed parameters)."""
+
+
+def describe_problem(problem: Problem, method: AbstractGradientMethod, phases: Sequence[Any],
+                     sources: Sequence[str | Path] = ()) -> dict[str, Any]:
+    """A JSON-able description of a problem and its tuning set-up (``problem.json``).
+
+    It is also the run's fingerprint that a resume is checked against (:func:`changes`): besides
+    sizes, scenarios, solver and method it holds the plant's and the structure's fields
+    (numbers as they are, arrays by hash) and ``sources``, the SHA-256 of the user's files the
+    problem comes from (:func:`source_files`, and ``sources``: e.g. the factory's file).
+    """
     s = problem.solver
     sc = problem.scenarios
     return {
@@ -66,7 +82,109 @@ def describe_problem(problem: Problem, method: AbstractGradientMethod, phases: S
         "method": {"name": method.name, **{f.name: getattr(method, f.name) for f in dataclasses.fields(method)}},
         "phases": [{"name": ph.name, **dataclasses.asdict(ph)} for ph in phases],
         "names": describe(problem.names),
+        "plant_fields": _fields(problem.plant),
+        "structure_fields": _fields(problem.structure),
+        "sources": {str(f): _sha256(f) for f in source_files(problem, sources)},
     }
+
+
+_OWN = Path(__file__).resolve().parents[1]  # the ctpg package
+_LIBRARIES = {Path(sysconfig.get_paths()[k]).resolve() for k in ("stdlib", "purelib", "platlib")}
+
+
+def source_files(problem: Problem, extra: Sequence[str | Path] = ()) -> list[Path]:
+    """The files that define the problem's plant, structure, policy and cost functions, and
+    ``extra``, outside ctpg and the installed libraries: the user's code, whose edit makes another
+    problem. (ctpg's own systems change with ctpg's version, which ``meta.json`` records.)"""
+    cost = problem.cost
+    objs = [type(problem.plant), type(problem.structure), type(problem.policy),
+            *(getattr(cost, f.name) for f in dataclasses.fields(cost) if callable(getattr(cost, f.name)))]
+    found = set()
+    for obj in [*objs, *extra]:
+        try:
+            f = obj if isinstance(obj, str | Path) else inspect.getsourcefile(obj)
+        except TypeError:  # a builtin or a C extension
+            continue
+        if f is None:
+            continue
+        path = Path(f).resolve()
+        if path.is_file() and not any(path.is_relative_to(d) for d in (_OWN, *_LIBRARIES)):
+            found.add(path)
+    return sorted(found)
+
+
+def _sha256(path: str | Path) -> str | None:
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+def _fields(obj: Any, depth: int = 0) -> dict[str, Any]:
+    """An object's fields for the fingerprint: numbers and strings as they are, arrays by shape and
+    hash, functions by name, other objects one level down."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        items = {f.name: getattr(obj, f.name, None) for f in dataclasses.fields(obj)}
+    else:
+        items = {k: v for k, v in getattr(obj, "__dict__", {}).items() if not k.startswith("_")}
+    return {k: _field(v, depth) for k, v in sorted(items.items())}
+
+
+def _field(v: Any, depth: int) -> Any:
+    if isinstance(v, bool | int | str) or v is None:
+        return v
+    if isinstance(v, float):
+        return v if math.isfinite(v) else repr(v)
+    if isinstance(v, tuple | list) and all(isinstance(x, bool | int | float | str) for x in v):
+        return [_field(x, depth) for x in v]
+    if hasattr(v, "shape") and hasattr(v, "dtype"):
+        a = np.asarray(v)
+        return f"array{list(a.shape)} {a.dtype} sha256:{hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()[:16]}"
+    if callable(v) and hasattr(v, "__qualname__"):
+        return f"{getattr(v, '__module__', '?')}.{v.__qualname__}"
+    if depth < 1 and (dataclasses.is_dataclass(v) or hasattr(v, "__dict__")):
+        return {"type": type(v).__name__, **_fields(v, depth + 1)}
+    return type(v).__name__
+
+
+#: What a resume may change in ``problem.json``: the phases' iteration caps and the device count.
+_MAY_CHANGE = {"n_devices"}
+
+
+def changes(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """What differs between a run's recorded description (``old``) and the problem given to
+    resume it (``new``), one line per difference, e.g. ``plant_fields.mass: 2.0 there, 5.0 here``.
+    Keys the old description does not have (a run recorded by an older ctpg) are not compared;
+    nor are the phases' iteration caps, which a resume may change."""
+    new = json.loads(json.dumps(new, default=str))  # as it would read back
+    out: list[str] = []
+
+    def walk(a: Any, b: Any, where: str) -> None:
+        if isinstance(a, dict) and isinstance(b, dict):
+            for k in a:
+                if k in b:
+                    walk(a[k], b[k], f"{where}.{k}" if where else k)
+                elif where in ("sources",):
+                    out.append(f"{k}: no longer part of the problem")
+            if where == "sources":
+                out.extend(f"{k}: a new source file" for k in b if k not in a)
+            return
+        if isinstance(a, list) and isinstance(b, list) and len(a) == len(b) and any(isinstance(x, dict) for x in a):
+            for i, (x, y) in enumerate(zip(a, b)):
+                walk(x, y, f"{where}[{i}]")
+            return
+        if a != b:
+            if where.startswith("sources."):
+                out.append(f"{where[len('sources.'):]}: the file changed since the run started")
+            else:
+                out.append(f"{where}: {a!r} there, {b!r} here")
+
+    strip = lambda phases: [{k: v for k, v in ph.items() if k != "iterations"} for ph in phases]
+    for key in old:
+        if key in new and key not in _MAY_CHANGE and key != "accepted_changes":
+            a, b = (strip(old[key]), strip(new[key])) if key == "phases" else (old[key], new[key])
+            walk(a, b, key)
+    return out
 
 
 def _target_entries(history: list[Record], target_J: float | None) -> dict[str, Any]:
@@ -130,28 +248,90 @@ class RunRecorder(AbstractObserver):
     """
 
     def __init__(self, out: Path, *, resume: bool, checkpoint_every: int, figures: bool, summary_extra: dict[str, Any] | None,
-                 target_J: float | None, log: Callable[[str], None]):
+                 target_J: float | None, log: Callable[[str], None], sources: Sequence[str | Path] = (),
+                 accept_changes: bool = False):
         if not 1 <= int(checkpoint_every) <= 50:
             raise ValueError(f"checkpoint_every: must be in 1..50, got {checkpoint_every}")
         self.out, self.resume, self.checkpoint_every, self.figures = Path(out), resume, checkpoint_every, figures
         self.summary_extra, self.target_J, self.log = summary_extra, target_J, log
+        self.sources, self.accept_changes = tuple(sources), accept_changes
+        self.accepted: list[str] = []
 
     def begin(self, problem: Problem, method: AbstractGradientMethod, phases: Sequence[AbstractPhase], ensemble: Ensemble,
               state: TrainState | None) -> None:
-        self.problem, self.method, self.phases = problem, method, list(phases)
-        description = {**describe_problem(problem, method, phases), "n_devices": ensemble.n_devices}
+        self.problem, self.method, self.phases, self.ensemble, self.state = problem, method, list(phases), ensemble, state
+        self.description = {**describe_problem(problem, method, phases, self.sources), "n_devices": ensemble.n_devices}
         if self.resume:
-            _check_same_problem(self.out, description, self.log)
+            self._check_description()
             self.log(f"resuming {self.out} at iteration {state.iteration if state is not None else 0}")
         else:
-            write_json(self.out / PROBLEM_FILE, description)
+            write_json(self.out / PROBLEM_FILE, self.description)
             self.log(f"run directory: {self.out}")
         name = "meta.json" if not self.resume else f"meta-resume-{time.strftime('%Y%m%d-%H%M%S')}.json"
-        write_json(self.out / name, rundir.meta({"resumed": self.resume, "dtype": description["dtype"],
-                                                        "processes": distributed.process_count()}))
+        write_json(self.out / name, rundir.meta({"resumed": self.resume, "dtype": self.description["dtype"],
+                                                 "processes": distributed.process_count()}))
 
     def compiled(self, compile_s: float) -> None:
-        pass
+        if self.resume:
+            self._check_cost()
+            if self.accepted:
+                self._record_accepted()
+
+    def _refuse_or_accept(self, what: list[str]) -> None:
+        if self.accept_changes:
+            self.accepted += what
+            self.log(f"warning: resuming {self.out} with a changed problem (accepted): " + "; ".join(what))
+            return
+        raise ResumeMismatch(f"{self.out} was started with another problem: " + "; ".join(what)
+                             + " (resume it with the problem it was started with, or accept the change: "
+                               "--accept-changes, accept_changes=True)")
+
+    def _check_description(self) -> None:
+        """Refuse a resume with a problem whose description differs (sizes first, as another
+        problem's checkpoint cannot be continued at all); warn when the ensemble is split over
+        another number of devices (the continued history then agrees to rounding, not bit for
+        bit: the lockstep batches differ)."""
+        out, description = self.out, self.description
+        path = out / PROBLEM_FILE
+        if not path.exists():
+            return
+        old = json.loads(path.read_text())
+        for key in ("n_params", "n_scenarios", "n_x", "n_gains"):
+            if old.get(key) != description[key]:
+                raise RunError(f"{out} holds a run of another problem: {key} = {old.get(key)} there, {description[key]} here")
+        n_old, n = old.get("n_devices"), description["n_devices"]
+        if n_old is not None and n_old != n:
+            self.log(f"warning: {out} was trained on {n_old} device(s), this process splits the ensemble over {n}; "
+                     "the continued history agrees to rounding, not bit for bit (set XLA_FLAGS=--xla_force_host_platform_device_count="
+                     f"{n_old} for an exact continuation)")
+        self.old_description = old
+        what = changes(old, description)
+        if what:
+            self._refuse_or_accept(what)
+
+    def _check_cost(self) -> None:
+        """The cost at the checkpointed parameters must be the one recorded there: the same
+        problem gives the same number (to rounding when the device count changed)."""
+        st = self.state
+        if st is None or st.ev is None or st.ev.batch or not np.isfinite(st.ev.J):
+            return
+        res = self.ensemble(st.p)
+        J, n_failed = float(res.J), int(res.n_failed)
+        rtol = 1e-9 if self.problem.p0.dtype == np.float64 else 1e-4
+        if n_failed != st.ev.n_failed or not math.isclose(J, st.ev.J, rel_tol=rtol, abs_tol=rtol):
+            self._refuse_or_accept([f"the cost at the checkpointed parameters (iteration {st.iteration - 1}) is {J:.10g} "
+                                    f"with {n_failed} failed scenario(s) here, {st.ev.J:.10g} with {st.ev.n_failed} when recorded"])
+            # accepted: the old problem's costs are not comparable, so the best iterate starts again here
+            st.best_p, st.best_J, st.best_failed = np.array(st.p, dtype=float), J, n_failed
+
+    def _record_accepted(self) -> None:
+        """A resume with accepted changes: the new description becomes the run's, and the change is
+        kept in ``problem.json`` and ``summary.json`` (``accepted_changes``)."""
+        old = getattr(self, "old_description", {})
+        entry = {"iteration": self.state.iteration if self.state is not None else 0,
+                 "time": time.strftime("%Y-%m-%dT%H:%M:%S"), "changes": self.accepted}
+        self.description["accepted_changes"] = [*old.get("accepted_changes", []), entry]
+        write_json(self.out / PROBLEM_FILE, self.description)
 
     def iterate(self, record: Record, state: TrainState) -> bool:
         if state.iteration % self.checkpoint_every == 0:
@@ -163,8 +343,9 @@ class RunRecorder(AbstractObserver):
         rundir.save_checkpoint(out, result.state)
         rundir.save_params(out, result.p_final, result.p_best, [list(x) for x in flat_layout(problem.policy)])
         atomic_write_text(out / "history.csv", rundir.history_csv(result.history))
-        write_json(out / "summary.json", summarise(result, compile_s, self.method, problem, self.phases, self.summary_extra,
-                                                          self.target_J))
+        accepted = json.loads((out / PROBLEM_FILE).read_text()).get("accepted_changes") if (out / PROBLEM_FILE).exists() else None
+        extra = {**(self.summary_extra or {}), **({"accepted_changes": accepted} if accepted else {})}
+        write_json(out / "summary.json", summarise(result, compile_s, self.method, problem, self.phases, extra, self.target_J))
         if self.figures and not result.interrupted:
             from ctpg.reporting import figures as fig  # matplotlib only when figures are drawn
 
@@ -192,8 +373,17 @@ def tune_in(
     summary_extra: dict[str, Any] | None = None,
     log: Callable[[str], None] = lambda s: print(s, file=sys.stderr),
     target_J: float | None = None,
+    sources: Sequence[str | Path] = (),
+    accept_changes: bool = False,
 ) -> TrainResult:
     """``ctpg.tune`` with a run directory (the arguments are :func:`ctpg.tune`'s).
+
+    A resume is checked against the run's fingerprint (``problem.json``, :func:`describe_problem`:
+    the problem's description, the plant's and structure's fields, the hashes of the user's source
+    files and of ``sources``) and against the cost at the checkpointed parameters, recomputed once
+    after compilation (it is not counted in the history); a difference is refused
+    (:class:`ResumeMismatch`, naming what changed) unless ``accept_changes``, which records the
+    change in ``problem.json`` and ``summary.json`` (``accepted_changes``).
 
     In a multi-process run (:mod:`ctpg.solve.distributed`) every process calls it alike and reads
     the checkpoint (a multi-process resume needs a shared file system); only process 0 writes
@@ -203,6 +393,7 @@ def tune_in(
         RunError: ``resume`` without a usable checkpoint in ``run_dir`` (the newest is verified and
             the previous one used, with a warning, when it does not), a checkpoint of another
             problem (parameter or scenario count), or a new run into a folder that already holds one.
+        ResumeMismatch: a resume with a changed problem (see above).
         ctpg.runs.rundir.RunLockedError: another live process is writing ``run_dir``.
     """
     method = Interpolating() if method is None else method
@@ -224,28 +415,11 @@ def tune_in(
         observers: list[AbstractObserver] = []
         if primary:
             observers.append(RunRecorder(out, resume=resume, checkpoint_every=checkpoint_every, figures=figures,
-                                         summary_extra=summary_extra, target_J=target_J, log=log))
+                                         summary_extra=summary_extra, target_J=target_J, log=log, sources=sources,
+                                         accept_changes=accept_changes))
         observers.append(ConsoleProgress(log, enabled=progress))
         return tune(problem, method=method, phases=phases, callback=callback, state=state, p0=p0, target_J=target_J,
                     observers=observers)
-
-
-def _check_same_problem(out: Path, description: dict[str, Any], log: Callable[[str], None]) -> None:
-    """Refuse a checkpoint of another problem; warn when the ensemble is split over another number
-    of devices than when the run started (the continued history then agrees to rounding, not bit
-    for bit: the lockstep batches differ)."""
-    path = out / PROBLEM_FILE
-    if not path.exists():
-        return
-    old = json.loads(path.read_text())
-    for key in ("n_params", "n_scenarios", "n_x", "n_gains"):
-        if old.get(key) != description[key]:
-            raise RunError(f"{out} holds a run of another problem: {key} = {old.get(key)} there, {description[key]} here")
-    n_old, n = old.get("n_devices"), description["n_devices"]
-    if n_old is not None and n_old != n:
-        log(f"warning: {out} was trained on {n_old} device(s), this process splits the ensemble over {n}; "
-            "the continued history agrees to rounding, not bit for bit (set XLA_FLAGS=--xla_force_host_platform_device_count="
-            f"{n_old} for an exact continuation)")
 
 
 @dataclasses.dataclass
