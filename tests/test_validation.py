@@ -2,6 +2,7 @@
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -162,3 +163,29 @@ def test_cli_validate_json_and_outputs(tmp_path, capsys):
     bad = tmp_path / "bad"
     assert cli.main(["validate", "pendulum", "--samples", "-1", "--out", str(bad)]) == 2
     assert "samples: must be a positive integer" in capsys.readouterr().err and not bad.exists()
+
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+
+
+@pytest.mark.parametrize("problem", [
+    pytest.param(["pendulum"], id="pendulum", marks=pytest.mark.slow),
+    pytest.param(["wing_rock"], id="wing_rock", marks=pytest.mark.slow),
+    pytest.param(["missile"], id="missile", marks=pytest.mark.slow),
+    pytest.param([f"{EXAMPLES / 'template_problem.py'}:make_problem", "--config", str(EXAMPLES / "template.toml")], id="template"),
+])
+def test_every_replay_line_reproduces_its_cost(problem, tmp_path, capsys):
+    """Each problem's own uncertainty model (a plant parameter that is also a grid label included:
+    the template's mass_scale, the pendulum's)."""
+    from ctpg.cli import main as cli
+
+    out = tmp_path / "val"
+    assert cli.main(["validate", *problem, "--samples", "3", "--seed", "5", "--out", str(out), "--json", "--no-progress",
+                     "--no-figures"]) == 0
+    worst = json.loads(capsys.readouterr().out)["worst"]
+    assert len(worst) == 3
+    for w in worst:
+        argv = w["replay"].split()
+        assert argv[0] == "ctpg" and cli.main([*argv[1:], "--json"]) == 0, capsys.readouterr().err
+        (sim,) = json.loads(capsys.readouterr().out)["per_scenario"]
+        assert sim["cost"] == pytest.approx(w["cost"], rel=1e-8) and sim["status"] == w["status"]

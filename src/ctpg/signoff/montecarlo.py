@@ -407,9 +407,12 @@ class Replay:
             return f"{out} --gains {','.join(repr(float(g)) for g in self.gains)}"
         return out + (f" --params {self.params}" if self.params is not None else "")
 
-    def command(self, point: Mapping[str, float], param_names: Sequence[str]) -> str:
-        """``ctpg simulate ...`` at the scenario ``point`` (labels as ``--scenario``, plant parameters as ``--plant-params``)."""
-        params = set(param_names)
+    def command(self, point: Mapping[str, float], param_names: Sequence[str], labels: Sequence[str] = ()) -> str:
+        """``ctpg simulate ...`` at the scenario ``point``: the scenario labels, states and references
+        as ``--scenario`` (every label given, so an off-grid point is built by the set's ``build``),
+        the plant parameters that are not labels as ``--plant-params``. (A plant parameter that is
+        also a label, as the template's ``mass_scale``, is a label: ``simulate`` builds it.)"""
+        params = set(param_names) - set(labels)
         scen_args = ",".join(f"{k}={v!r}" for k, v in point.items() if k not in params)
         par_args = ",".join(f"{k}={v!r}" for k, v in point.items() if k in params)
         return (f"ctpg simulate {self.options()}" + (f" --scenario {scen_args}" if scen_args else "")
@@ -460,7 +463,8 @@ def summarise(ctrl: Controller, scen: Scenarios, res: Results, seed: int, n_wors
     for j in order:
         worst.append({"index": int(j), **scen.point(int(j)), "cost": float(res.cost[j]), "status": STATUS_NAMES[int(res.status[j])],
                       **{m: finite_or_none(float(v[j])) for m, v in res.metrics.items()},
-                      "replay": ctrl.replay.command(scen.point(int(j)), ctrl.problem.parameters.names)})
+                      "replay": ctrl.replay.command(scen.point(int(j)), ctrl.problem.parameters.names,
+                                                    list(ctrl.problem.scenarios.labels))})
     by_status = {STATUS_NAMES[int(s)]: int(np.sum(res.status == s)) for s in np.unique(res.status)}
     return ControllerSummary(
         label=ctrl.label, n=n, seed=int(seed), failure_rate=k / n, failure_ci=[lo, hi], failures_by_status=by_status,
