@@ -205,3 +205,50 @@ def test_gradient_with_plant_parameters_away_from_nominal():
     assert float(np.asarray(res.grad) @ d) == pytest.approx(fd, rel=1e-7)
     nominal = pendulum_problem(theta0=(0.2,), theta_ref=(0.3, 1.0), rtol=1e-10, atol=1e-12)
     assert abs(float(res.J) - float(Ensemble(nominal, Interpolating()).cost(p).J)) > 1e-3  # theta matters
+
+
+_PRECISION_SCRIPT = r'''
+import jax, jax.numpy as jnp, numpy as np
+import ctpg
+from ctpg.systems.linear import LinearPlant
+kw = dict(plant=LinearPlant(np.array([[0.0, 1.0], [-1.0, -0.5]]), np.array([[0.0], [1.0]])),
+          structure=ctpg.StaticFeedback(n_gains=1), cost=ctpg.Cost(running=lambda t, x, xc, y, u, r: x @ x),
+          scenarios=ctpg.Scenarios(np.array([[1.0, 0.0]]), np.zeros((1, 1))))
+def attempt(**more):
+    try:
+        return str(ctpg.Problem(policy=ctpg.Linear(jnp.array([[-0.5, -0.3]])), **kw, **more).p0.dtype)
+    except ctpg.ProblemError as exc:
+        return str(exc)
+print(attempt())                        # x64 off, nothing asked: refused
+print(attempt(dtype=jnp.float64))       # float64 asked with x64 off: refused
+print(attempt(dtype=jnp.float32))       # float32 on purpose
+made_before = ctpg.Linear(jnp.array([[-0.5, -0.3]]))
+jax.config.update("jax_enable_x64", True)
+try:
+    ctpg.Problem(policy=made_before, **kw)
+except ctpg.ProblemError as exc:
+    print(exc)                          # a float32 policy made before x64 went on: refused
+pr = ctpg.Problem(policy=made_before, **kw, dtype=jnp.float64)
+print(pr.p0.dtype, ctpg.Ensemble(pr).cost(pr.p0).J.dtype)
+ctpg.set_dtype("float32")
+print(attempt())                        # the application selected float32
+'''
+
+
+def test_a_problem_never_computes_in_float32_silently(tmp_path):
+    """Item 9 of issue #22: the README's snippet without x64 ran in float32 while float64 is the default."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "JAX_ENABLE_X64"}
+    out = subprocess.run([sys.executable, "-c", _PRECISION_SCRIPT], capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert len(lines) == 6, out.stdout
+    assert lines[0].startswith("Problem.dtype: the problem would compute in float32 only because JAX's x64 mode is off")
+    assert 'jax.config.update("jax_enable_x64", True)' in lines[0] and 'ctpg.set_dtype("float32")' in lines[0]
+    assert lines[1].startswith("Problem.dtype: float64 asked for, but JAX computes in float32")
+    assert lines[2] == "float32"
+    assert lines[3].startswith("Problem.dtype: the policy's arrays are float32") and "dtype=jnp.float64" in lines[3]
+    assert lines[4] == "float64 float64" and lines[5] == "float32"

@@ -27,6 +27,7 @@ from pathlib import Path as _Path
 from typing import Any as _Any
 
 from ctpg.model.policies import MLP, Bounded, Constant, Linear, Normalised
+from ctpg.model.precision import set_dtype
 from ctpg.model.problem import (
     Cost,
     FunctionPlant,
@@ -208,5 +209,6 @@ __all__ = [
     "load_run",
     "minimise",
     "scenario_cost",
+    "set_dtype",
     "tune",
 ]

@@ -35,6 +35,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from ctpg.model._validation import invalid, require
+from ctpg.model.precision import problem_dtype
 from ctpg.model.scenarios import Scenarios
 from ctpg.model.signals import SignalNames
 
@@ -306,6 +307,10 @@ class Problem:
     names:
         :class:`ctpg.model.signals.SignalNames` for figures and tables (default: ``x[0]``, ...);
         :attr:`names` is always the resolved, checked set.
+    dtype:
+        ``jnp.float64`` or ``jnp.float32``; the policy's arrays are cast to it. Default: the
+        policy's, but never float32 merely because JAX's x64 mode is off
+        (:func:`ctpg.model.precision.problem_dtype` raises and says how to choose).
     """
 
     plant: Any
@@ -320,8 +325,14 @@ class Problem:
     failure_cost: float = 1e3
     failure_gradient: str = "zero"
     names: SignalNames | None = None
+    dtype: Any = None
 
     def __post_init__(self) -> None:
+        leaves = [a for a in jax.tree_util.tree_leaves(eqx.filter(self.policy, eqx.is_inexact_array))]
+        dtype = problem_dtype(self.dtype, leaves[0].dtype if leaves else jnp.zeros(()).dtype, ProblemError)
+        if any(a.dtype != dtype for a in leaves):
+            object.__setattr__(self, "policy", jax.tree_util.tree_map(
+                lambda a: a.astype(dtype) if eqx.is_inexact_array(a) else a, self.policy))
         params, static = eqx.partition(self.policy, eqx.is_inexact_array)
         p0, unravel = ravel_pytree(params)
         object.__setattr__(self, "_static", static)

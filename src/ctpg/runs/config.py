@@ -437,10 +437,10 @@ class Built:
 def set_dtype(dtype: str) -> None:
     """Select float64 or float32 for everything built afterwards (JAX's ``jax_enable_x64``): the
     application's choice, made once at its start (the command-line tool does it from the config);
-    building a problem never changes it."""
-    import jax
+    building a problem never changes it (:func:`ctpg.model.precision.set_dtype`)."""
+    from ctpg.model.precision import set_dtype as select
 
-    jax.config.update("jax_enable_x64", dtype == "float64")
+    select(dtype)
 
 
 def check_dtype(dtype: str) -> None:

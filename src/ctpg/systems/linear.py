@@ -85,6 +85,7 @@ def lqr_problem(
         plant=LinearPlant(A, B),
         structure=StaticFeedback(n_gains=B.shape[1]),
         policy=Linear(jnp.asarray(W0)),
+        dtype=np.asarray(W0).dtype,  # the gain's precision (a float32 array asks for float32)
         cost=Cost(running, terminal, L2Regulariser(reg) if reg else None),
         scenarios=Scenarios(x0s, np.zeros((x0s.shape[0], 1))),
         t_span=(0.0, T),

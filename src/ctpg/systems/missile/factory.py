@@ -79,6 +79,7 @@ def make_problem(
         failure_cost=failure_cost,
         failure_gradient=failure_gradient,
         names=NAMES,
+        dtype=dtype,
     )
 
 
