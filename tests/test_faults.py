@@ -101,6 +101,46 @@ def test_sigterm_and_sigint_checkpoint_and_exit_130(tmp_path, small_config, refe
     assert history(out) == history(reference)
 
 
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # the swallowed interrupt, as Python reports it
+def test_an_interrupt_swallowed_during_compilation_still_stops_the_run(tmp_path, small_config, capsys, monkeypatch):
+    """SIGINT that lands in a destructor (as during JAX's compilation) is printed as "Exception ignored"
+    by Python and lost; the run must stop at its next iterate anyway (exit 130, a resume line)."""
+    from ctpg.solve.ensemble import Ensemble
+
+    class LandsInADestructor:
+        def __del__(self):
+            os.kill(os.getpid(), signal.SIGINT)  # the handler's KeyboardInterrupt is raised here, and ignored
+
+    compile_ = Ensemble.compile
+
+    def compile_and_drop(self, *args, **kwargs):
+        t = compile_(self, *args, **kwargs)
+        LandsInADestructor()
+        return t
+
+    monkeypatch.setattr(Ensemble, "compile", compile_and_drop)
+    out = tmp_path / "run"
+    assert cli.main(["train", "pendulum", "--config", small_config, "--out", str(out), "--no-progress", "--no-figures"]) == 130
+    err = capsys.readouterr().err
+    assert "stopped at iteration 0; resume with" in err and len(history(out)) == 1
+
+
+@pytest.mark.slow
+def test_an_interrupt_at_a_random_moment_stops_the_run(tmp_path, small_config):
+    """From the start of the process through imports, compilation and training: never a finished run."""
+    rng = np.random.default_rng(7)
+    for k, delay in enumerate(rng.uniform(0.5, 8.0, size=5)):
+        out = tmp_path / f"run{k}"
+        proc = start(out, small_config)
+        time.sleep(delay)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+        # 130 from ctpg; -SIGINT when it lands before ctpg's main() runs (a shell reports that as 130 too)
+        assert proc.returncode in (cli.EXIT_INTERRUPTED, -signal.SIGINT), (delay, proc.returncode, err)
+        if (out / "checkpoint.pkl").exists():
+            assert "resume with: ctpg train pendulum --resume" in err, (delay, err)
+
+
 @pytest.mark.slow
 def test_resume_refuses_contradicting_flags_and_extends_a_finished_run(tmp_path, capsys, small_config, reference):
     out = tmp_path / "short"

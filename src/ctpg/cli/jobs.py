@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from ctpg.cli import interrupts
 from ctpg.model._validation import ConfigError, invalid, section_from_dict
 from ctpg.model.policies import Constant
 from ctpg.model.problem import Problem
@@ -125,6 +126,7 @@ def train(
                 atomic_write_text(out / "config.toml", cfgmod.to_toml(cfg))
 
             def stop(rec: Record, st: TrainState) -> bool:
+                interrupts.check()  # an interrupt Python swallowed (in a destructor, say) stops the run here
                 return stop_after is not None and st.iteration >= stop_after
 
             result = tune_in(built.problem, out, method=built.method, phases=built.phases, callback=stop, resume=resume,
@@ -570,6 +572,7 @@ def validate_job(source: str, *, samples: int, seed: int, case: str | None = Non
     bars: dict[str, Any] = {}
 
     def on_chunk(label: str, done: int, total: int) -> None:
+        interrupts.check()
         bar = bars.get(label) or bars.setdefault(label, progress_bar(total, unit="scenario", desc=f"validate {label}".strip(),
                                                                        enabled=show, leave=False))
         bar.update(done - bar.n)

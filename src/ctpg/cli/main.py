@@ -19,6 +19,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from ctpg.cli import interrupts
+
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 
 
@@ -97,18 +99,6 @@ def _refuse_resume_flags(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     return changes
 
 
-def _sigterm_as_interrupt() -> None:
-    """SIGTERM (what a cluster scheduler sends) stops training as Ctrl-C does: checkpoint and exit."""
-    import signal
-
-    def handler(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, handler)
-    # Ctrl-C too, even where the process was started with SIGINT ignored (a shell's background job)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-
-
 def cmd_train(args: argparse.Namespace) -> int:
     from ctpg.cli import jobs as experiment
 
@@ -127,7 +117,6 @@ def cmd_train(args: argparse.Namespace) -> int:
         if args.schedule is not None:
             case += f"-{cfg.experiment.schedule}"
         out = Path(args.out) if args.out else Path("runs") / f"{_run_name(args.problem)}{case}-{time.strftime('%Y%m%d-%H%M%S')}"
-    _sigterm_as_interrupt()
     if args.accept_changes and not args.resume:
         raise ValueError("--accept-changes goes with --resume (it lets a run continue on a changed problem)")
     summ = experiment.train(cfg, out, resume=args.resume, resume_changes=changes, stop_after=args.stop_after,
@@ -465,6 +454,7 @@ def main(argv: list[str] | None = None) -> int:
     from ctpg.solve.ensemble import ParameterError
     from ctpg.solve.linearise import AnalysisError
 
+    interrupts.install()  # first: an interrupt at any moment stops the command
     args = parser().parse_args(_joined_values(sys.argv[1:] if argv is None else argv))
     args.argv = list(sys.argv[1:] if argv is None else argv)
     _host_devices()
