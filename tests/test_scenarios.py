@@ -86,3 +86,18 @@ def test_sampled_plant_parameters_per_point():
         grid.with_sampled_params({"k": (0.8, 1.2)}, 0, 1)
     with pytest.raises(ScenarioError, match="k: the range needs low < high"):
         grid.with_sampled_params({"k": (1.2, 0.8)}, 2, 1)
+
+
+def test_a_window_of_a_sample_is_those_points_of_the_whole_draw():
+    """Chunk-by-chunk drawing (validate of any N in O(chunk) memory) gives the numbers of one draw,
+    which are numpy's default_rng(seed).uniform of each range in turn."""
+    ranges = {"a": (0.0, 1.0), "b": (-1.0, 1.0)}
+    whole = Scenarios.sample(50, ranges, build, seed=3)
+    rng = np.random.default_rng(3)
+    np.testing.assert_array_equal(whole.labels["a"], rng.uniform(0.0, 1.0, size=50))
+    np.testing.assert_array_equal(whole.labels["b"], rng.uniform(-1.0, 1.0, size=50))
+    parts = [Scenarios.sample(50, ranges, build, seed=3, start=a, stop=b) for a, b in ((0, 17), (17, 40), (40, 50))]
+    for k in ranges:
+        np.testing.assert_array_equal(np.concatenate([q.labels[k] for q in parts]), whole.labels[k])
+    with pytest.raises(ScenarioError, match=r"window \[40, 60\) is not inside \[0, 50\)"):
+        Scenarios.sample(50, ranges, build, seed=3, start=40, stop=60)

@@ -1,5 +1,6 @@
 """Monte-Carlo validation (ctpg.signoff.validation): sampling, chunked simulation, metrics, aggregates, CLI."""
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -189,3 +190,77 @@ def test_every_replay_line_reproduces_its_cost(problem, tmp_path, capsys):
         assert argv[0] == "ctpg" and cli.main([*argv[1:], "--json"]) == 0, capsys.readouterr().err
         (sim,) = json.loads(capsys.readouterr().out)["per_scenario"]
         assert sim["cost"] == pytest.approx(w["cost"], rel=1e-8) and sim["status"] == w["status"]
+
+
+def test_a_stream_longer_than_what_is_kept_counts_every_sample_exactly(tmp_path):
+    """validation.keep < N: failures, their interval and the worst list over all N; percentiles and the
+    figures from a uniform reservoir of `keep`; samples.csv streamed, the same file as written at once."""
+    from ctpg.reporting.validation import SamplesCsv
+
+    prob = lqr_problem(np.array([[2.0]]), np.array([[1.0]]), np.eye(1), np.eye(1), np.eye(1), np.zeros((1, 1)),
+                       np.array([[1e-3]]), T=10.0, rtol=1e-5, atol=1e-8)
+    ctrl = val.Controller("open loop", prob, np.zeros(1), val.Replay("linear", params="p.npy"))
+    everything = val.ValidationSettings(ranges={"x[0]": [0.0, 0.01]}, chunk=8, worst=4)
+    full = val.validate([ctrl], everything, 40, 0)
+    write_validation(full, tmp_path / "full", n_histories=0, figures_on=False)
+    with SamplesCsv(tmp_path / "streamed.csv") as rows:
+        part = val.validate([ctrl], dataclasses.replace(everything, keep=6), 40, 0, on_rows=rows)
+        rows.commit()
+    (a,), (b,) = full.summaries, part.summaries
+    assert b.n == a.n == 40 and b.kept == 6 and a.kept is None and len(part.scenarios) == 6
+    assert b.failure_rate == a.failure_rate and b.failure_ci == a.failure_ci and b.failures_by_status == a.failures_by_status
+    assert b.worst == a.worst and [w["index"] for w in a.worst] == list(np.lexsort((np.arange(40), -full.results[0].cost))[:4])
+    kept = set(part.scenarios.labels["x[0]"].tolist())
+    assert kept <= set(full.scenarios.labels["x[0]"].tolist()) and len(kept) == 6  # a subset of the rows, no repeats
+    by_x = dict(zip(full.scenarios.labels["x[0]"].tolist(), full.results[0].cost.tolist()))
+    assert [by_x[x] for x in part.scenarios.labels["x[0]"]] == part.results[0].cost.tolist()  # rows kept whole
+    assert (tmp_path / "streamed.csv").read_text() == (tmp_path / "full" / "samples.csv").read_text()
+    assert not list(tmp_path.glob(".*.tmp"))
+    write_validation(part, tmp_path / "part", n_histories=0, figures_on=False, samples=False)
+    assert "over a uniform sample of 6 of them" in (tmp_path / "part" / "report.md").read_text()
+    with pytest.raises(ValueError, match="6 of 40 scenarios were kept"):
+        write_validation(part, tmp_path / "part", figures_on=False)
+
+
+def test_validate_refuses_a_samples_file_the_disk_cannot_hold(tmp_path, capsys, monkeypatch):
+    import shutil
+
+    from ctpg.cli import main as cli
+
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: shutil._ntuple_diskusage(10**9, 10**9 - 10**6, 10**6))
+    out = tmp_path / "v"
+    assert cli.main(["validate", "pendulum", "--samples", "1000000000", "--gains", "5,0.5,1", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "samples.csv for 1000000000 samples would take about" in err and "GB free" in err and "--no-samples-csv" in err
+    assert not (out / "samples.csv").exists() and not list(out.glob(".*"))
+
+
+@pytest.mark.slow
+def test_validate_of_a_billion_samples_runs_in_bounded_memory_and_stops_on_ctrl_c(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[solver]\nt_final = 0.5\n[validation]\nchunk = 64\nkeep = 1000\n")
+    out = tmp_path / "v"
+    proc = subprocess.Popen([sys.executable, "-m", "ctpg.cli.main", "validate", "pendulum", "--config", str(cfg), "--gains",
+                             "5,0.5,1", "--samples", "1000000000", "--no-samples-csv", "--no-figures", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=1"})
+    rss = []
+    for _ in range(40):
+        time.sleep(0.5)
+        assert proc.poll() is None, proc.communicate()
+        with open(f"/proc/{proc.pid}/status") as f:
+            rss.append(next(int(line.split()[1]) for line in f if line.startswith("VmRSS")) / 1024)  # MiB
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "validate: interrupted after" in err and "0/1000000000" in err  # the bar was there from the start
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] and summary["requested"] == 10**9 and 64 <= summary["n"] < 10**9
+    assert summary.get("kept", summary["n"]) <= 1000
+    assert max(rss) < 1500 and rss[-1] - rss[len(rss) // 2] < 150, rss  # MiB: it grew to 3.2 GB in 15 s before

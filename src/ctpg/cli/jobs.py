@@ -31,14 +31,22 @@ from ctpg.reporting.analysis import write_analysis
 from ctpg.reporting.export import write_export
 from ctpg.reporting.files import atomic_write_text
 from ctpg.reporting.progress import bar as progress_bar
-from ctpg.reporting.validation import _slug, write_validation
+from ctpg.reporting.validation import SamplesCsv, _slug, samples_csv_bytes, write_validation
 from ctpg.runs import config as cfgmod
 from ctpg.runs import rundir
 from ctpg.runs.config import ExperimentConfig
 from ctpg.runs.recorder import RunError, load_run, refuse_existing_run, tune_in
 from ctpg.signoff.export import DEFAULT_POINTS, ExportError, schedule_export
 from ctpg.signoff.margins import Case, analyse_cases
-from ctpg.signoff.montecarlo import Controller, Replay, ValidationError, ValidationSettings, default_settings, validate
+from ctpg.signoff.montecarlo import (
+    STEP_METRICS,
+    Controller,
+    Replay,
+    ValidationError,
+    ValidationSettings,
+    default_settings,
+    validate,
+)
 from ctpg.signoff.operating_points import operating_points
 from ctpg.solve import distributed
 from ctpg.solve.ensemble import Ensemble
@@ -525,15 +533,28 @@ def compared_controller(item: str) -> Controller:
     return dataclasses.replace(ctrl, label=label) if label else ctrl
 
 
+def _check_disk(folder: Path, n: int, values_per_row: int) -> None:
+    """Refuse a ``samples.csv`` the disk under ``folder`` cannot hold, with the estimate."""
+    need = samples_csv_bytes(n, values_per_row)
+    free = shutil.disk_usage(folder).free
+    if need > 0.95 * free:
+        raise ValidationError(f"validate: samples.csv for {n} samples would take about {need / 1e9:.3g} GB and {folder} has "
+                              f"{free / 1e9:.3g} GB free: sample fewer, or leave the file out with --no-samples-csv "
+                              "(the summary, report and figures need O(chunk + validation.keep) memory for any number)")
+
+
 def validate_job(source: str, *, samples: int, seed: int, case: str | None = None, config: str | None = None,
         gains: Sequence[float] | None = None, params: str | None = None, compare: Sequence[str] = (),
         with_initial: bool = False, out: str | Path | None = None, progress: bool = True, figures_on: bool = True,
-        command: str = "", label: str | None = None) -> list[dict[str, Any]]:
+        command: str = "", label: str | None = None, samples_csv: bool = True) -> list[dict[str, Any]]:
     """``ctpg validate``: ``source`` is a run directory or a problem (with ``case``, ``config``,
     ``gains`` or ``params`` as ``ctpg simulate`` takes them); ``compare`` adds controllers
     (:func:`compared_controller`: run directories or config-and-parameter pairs),
     ``with_initial`` the source's initial (untrained) policy, all on the same samples. Writes the
-    outputs into ``out`` (default ``RUN_DIR/validation`` or ``./validation``)."""
+    outputs into ``out`` (default ``RUN_DIR/validation`` or ``./validation``); ``samples.csv`` is
+    streamed as the chunks go (``samples_csv=False`` leaves it out) and refused up front when the
+    disk cannot take it. Ctrl-C writes the outputs of the scenarios done, then raises
+    ``KeyboardInterrupt``."""
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:  # before anything is written
         raise invalid(ValidationError, "validate", "samples", "must be a positive integer", samples)
     src = Path(source)
@@ -568,18 +589,38 @@ def validate_job(source: str, *, samples: int, seed: int, case: str | None = Non
             path = out_dir / f"params_{_slug(c.label)}.npy"
             np.save(path, np.asarray(c.p, float))
             controllers[i] = dataclasses.replace(c, replay=dataclasses.replace(c.replay, params=str(path)))
-    show = progress and distributed.is_primary()
+    primary = distributed.is_primary()
+    show = progress and primary
+    if samples_csv and primary:
+        _check_disk(out_dir, samples, len(settings.ranges) + 1 + len(controllers) * (2 + len(STEP_METRICS) + len(settings.peaks)))
     bars: dict[str, Any] = {}
+    started = [0.0, 0]
 
     def on_chunk(label: str, done: int, total: int) -> None:
         interrupts.check()
         bar = bars.get(label) or bars.setdefault(label, progress_bar(total, unit="scenario", desc=f"validate {label}".strip(),
                                                                        enabled=show, leave=False))
         bar.update(done - bar.n)
+        now = time.perf_counter()
+        if started[1] == 0 and done > 0:
+            started[:] = [now, done]  # the first chunk compiles: the rate is measured from the next
+        elif started[1] and started[1] < done < total and started[1] * 2 >= done:
+            eta = (now - started[0]) / (done - started[1]) * (total - done)
+            if eta > 600:
+                _log(f"validate: about {eta / 3600:.1f} h for the remaining {total - done} scenarios; "
+                     "Ctrl-C stops and writes what is done")
         if done >= total:
             bar.close()
 
-    result = validate(controllers, settings, samples, seed, on_chunk=on_chunk)
-    if distributed.is_primary():  # in a multi-process run, process 0 alone writes
-        write_validation(result, out_dir, figures_on=figures_on, command=command)
+    with SamplesCsv(out_dir / "samples.csv") as rows:
+        result = validate(controllers, settings, samples, seed, on_chunk=on_chunk,
+                          on_rows=rows if samples_csv and primary else None)
+        for bar in bars.values():
+            bar.close()
+        if primary:  # in a multi-process run, process 0 alone writes
+            rows.commit()
+            write_validation(result, out_dir, figures_on=figures_on, command=command, samples=False)
+    if result.interrupted:
+        _log(f"validate: interrupted after {result.n} of {samples} scenarios; {out_dir} holds the outputs of those")
+        raise KeyboardInterrupt
     return [s.to_json() for s in result.summaries]

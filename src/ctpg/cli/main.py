@@ -213,7 +213,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     res = jobs.validate_job(args.source, samples=args.samples, seed=args.seed, case=args.case, config=args.config,
                          gains=args.gains, params=args.params, compare=args.compare or (), with_initial=args.with_initial,
                          out=args.out, progress=not args.no_progress, figures_on=not args.no_figures, command=command,
-                         label=args.label)
+                         label=args.label, samples_csv=not args.no_samples_csv)
     keys = ("n", "seed", "failure_rate", "failure_ci", "metrics", "worst")
     brief = [{k: s[k] for k in keys} for s in res]
     if args.json:
@@ -381,6 +381,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument("--no-samples-csv", action="store_true",
+                   help="leave out samples.csv (one row per scenario); for samples beyond what the disk holds")
     distributed.add_options(p)
     p.set_defaults(func=cmd_validate)
 

@@ -159,17 +159,29 @@ class Scenarios:
         seed: int,
         *,
         params: Sequence[str] = (),
+        start: int = 0,
+        stop: int | None = None,
     ) -> Scenarios:
         """``n`` points drawn uniformly in ``ranges`` with ``numpy`` generator ``seed``;
-        the names in ``params`` are plant parameters as well as labels."""
+        the names in ``params`` are plant parameters as well as labels.
+
+        ``start``/``stop`` give points ``start..stop-1`` of those ``n`` alone, the same numbers
+        as the whole draw (each range is drawn in turn from one PCG64 stream, and the stream is
+        advanced to the window), so a large sample is drawn chunk by chunk in O(chunk) memory."""
+        stop = n if stop is None else stop
         if n < 1:
             raise ScenarioError(f"sample: n must be >= 1, got {n}")
+        if not 0 <= start < stop <= n:
+            raise ScenarioError(f"sample: the window [{start}, {stop}) is not inside [0, {n})")
         for name, (lo, hi) in ranges.items():
             if not lo < hi:
                 raise ScenarioError(f"sample: range of {name!r} has lower >= upper ({lo}, {hi})")
-        rng = np.random.default_rng(seed)
-        cols = {name: rng.uniform(lo, hi, size=n) for name, (lo, hi) in ranges.items()}
-        points = [{k: float(v[i]) for k, v in cols.items()} for i in range(n)]
+        cols = {}
+        for k, (name, (lo, hi)) in enumerate(ranges.items()):
+            stream = np.random.PCG64(seed)  # np.random.default_rng(seed)'s bit generator
+            stream.advance(k * n + start)  # one 64-bit draw per uniform double
+            cols[name] = np.random.Generator(stream).uniform(lo, hi, size=stop - start)
+        points = [{k: float(v[i]) for k, v in cols.items()} for i in range(stop - start)]
         return cls._from_points(points, build, params)
 
     @classmethod

@@ -4,8 +4,10 @@ cost over the envelope, the worst time histories), from :mod:`ctpg.signoff.monte
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -22,40 +24,109 @@ FIGURE_DPI = 90
 
 
 # ----------------------------------------------------------------- outputs
-def write_validation(v: Validation, out: Path, *, figures_on: bool = True, command: str = "", n_histories: int = 5) -> None:
-    """Write ``summary.json``, ``samples.csv``, ``report.md`` and (``figures_on``) ``figures/`` into ``out``."""
+def write_validation(v: Validation, out: Path, *, figures_on: bool = True, command: str = "", n_histories: int = 5,
+                     samples: bool = True) -> None:
+    """Write ``summary.json``, ``samples.csv`` (``samples``: from the kept scenarios, which must be
+    all of them; :class:`SamplesCsv` streams it instead), ``report.md`` and (``figures_on``)
+    ``figures/`` into ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "summary.json", json.dumps(v.to_json(command), indent=2, allow_nan=False) + "\n")
-    write_samples_csv(out / "samples.csv", v.scenarios, v.results)
-    atomic_write_text(out / "report.md", report_markdown(v.summaries, v.settings, command))
+    if samples:
+        if len(v.scenarios) < v.n:
+            raise ValueError(f"samples.csv: {len(v.scenarios)} of {v.n} scenarios were kept; stream it with SamplesCsv")
+        write_samples_csv(out / "samples.csv", v.scenarios, v.results)
+    atomic_write_text(out / "report.md", report_markdown(v.summaries, v.settings, command, requested=v.requested,
+                                                         interrupted=v.interrupted))
     if figures_on:
         worst = [(c, np.lexsort((np.arange(len(r.cost)), -r.cost))[:n_histories]) for c, r in zip(v.controllers, v.results)]
         figures(out / "figures", v.scenarios, v.results, v.settings, worst)
 
 
-def write_samples_csv(path: Path, scen: Scenarios, results: Sequence[Results]) -> None:
-    """One row per scenario: its sampled values, then per controller cost, status and metrics."""
+def _head(scen: Scenarios, results: Sequence[Results]) -> str:
     multi = len(results) > 1
     pre = lambda r: f"{r.label}." if multi else ""
     head = ["index", *scen.labels]
     for r in results:
         head += [f"{pre(r)}cost", f"{pre(r)}status", *(f"{pre(r)}{m}" for m in r.metrics)]
-    lines = [",".join(head)]
+    return ",".join(head)
+
+
+def _rows(start: int, scen: Scenarios, results: Sequence[Results]) -> list[str]:
+    lines = []
     for j in range(len(scen)):
-        row = [str(j), *(repr(float(v[j])) for v in scen.labels.values())]
+        row = [str(start + j), *(repr(float(v[j])) for v in scen.labels.values())]
         for r in results:
             row += [repr(float(r.cost[j])), STATUS_NAMES[int(r.status[j])].replace(" ", "_"),
                     *(repr(float(v[j])) for v in r.metrics.values())]
         lines.append(",".join(row))
-    atomic_write_text(path, "\n".join(lines) + "\n")
+    return lines
 
 
-def report_markdown(summaries: Sequence[ControllerSummary], settings: ValidationSettings, command: str) -> str:
+def write_samples_csv(path: Path, scen: Scenarios, results: Sequence[Results]) -> None:
+    """One row per scenario: its sampled values, then per controller cost, status and metrics."""
+    atomic_write_text(path, "\n".join([_head(scen, results), *_rows(0, scen, results)]) + "\n")
+
+
+#: Characters a value takes in ``samples.csv`` (``repr`` of a float64 and a comma), for estimates.
+CSV_CHARS_PER_VALUE = 20
+
+
+def samples_csv_bytes(n: int, n_values_per_row: int) -> int:
+    """About how many bytes ``samples.csv`` takes for ``n`` rows of ``n_values_per_row`` values."""
+    return int(n) * (int(n_values_per_row) * CSV_CHARS_PER_VALUE + 8)
+
+
+class SamplesCsv:
+    """``samples.csv`` streamed a chunk at a time (``on_rows`` of :func:`ctpg.signoff.montecarlo.validate`)
+    into a hidden temporary file beside it, moved into place by :meth:`commit`; :meth:`discard` (and
+    leaving the ``with`` block by an error) removes it, so no half-written file stays behind."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+        self.file: Any = None
+
+    def __call__(self, start: int, scen: Scenarios, results: Sequence[Results]) -> None:
+        if self.file is None:
+            self.file = open(self.tmp, "w")  # closed by commit or discard
+            self.file.write(_head(scen, results) + "\n")
+        self.file.write("\n".join(_rows(start, scen, results)) + "\n")
+
+    def commit(self) -> None:
+        if self.file is not None:
+            self.file.flush()
+            os.fsync(self.file.fileno())
+            self.file.close()
+            self.file = None
+            os.replace(self.tmp, self.path)
+
+    def discard(self) -> None:
+        if self.file is not None:
+            self.file.close()
+            self.file = None
+        self.tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> SamplesCsv:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.discard()  # after commit: nothing left to remove
+
+
+def report_markdown(summaries: Sequence[ControllerSummary], settings: ValidationSettings, command: str, *,
+                    requested: int = 0, interrupted: bool = False) -> str:
     """``report.md``: failure rates with intervals, percentiles, worst scenarios, concentration."""
     s0 = summaries[0]
     lines = [f"# Monte-Carlo validation: {s0.n} scenarios, seed {s0.seed}", "",
-             f"Regenerate: `{command}`", "", "Uncertainty model (uniform):", ""]
+             f"Regenerate: `{command}`", ""]
+    if interrupted:
+        lines += [f"**Interrupted** after {s0.n} of the {requested} scenarios asked for: every number below is of those {s0.n}.", ""]
+    if s0.kept is not None:
+        lines += [f"Failure counts, intervals and the worst scenarios are over all {s0.n} scenarios; the percentiles, "
+                  f"the concentration table and the figures over a uniform sample of {s0.kept} of them "
+                  "(`validation.keep`).", ""]
+    lines += ["Uncertainty model (uniform):", ""]
     lines += [f"- `{k}` in [{lo:g}, {hi:g}]" for k, (lo, hi) in settings.bounds.items()]
     lines += ["", "## Failure rate", "", "| controller | failed | rate | 95 % Wilson interval | by status |",
               "| --- | --- | --- | --- | --- |"]

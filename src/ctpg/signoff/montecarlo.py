@@ -33,6 +33,7 @@ inference", J. Amer. Statist. Assoc. 22 (1927) 209-212 (the score interval).
 from __future__ import annotations
 
 import dataclasses
+import heapq
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -72,7 +73,10 @@ class ValidationSettings:
     ``ss_window`` (s, the steady-state window at the end); ``chunk``: scenarios per compiled
     batch (memory scales with it, not with the sample count); ``worst``: how many worst
     scenarios to list; ``envelope``: pairs of sampled names for the cost scatter
-    (default: the first two names).
+    (default: the first two names); ``keep``: how many scenarios are kept in memory for the
+    percentiles, the concentration table and the figures (all of them up to ``keep``, exact;
+    beyond, a uniform reservoir of ``keep``, while the failure counts, their interval and the
+    worst list stay exact over every sample).
     """
 
     ranges: dict[str, Any] = dataclasses.field(default_factory=dict)
@@ -83,6 +87,7 @@ class ValidationSettings:
     chunk: int = 250
     worst: int = 10
     envelope: list[list[str]] = dataclasses.field(default_factory=list)
+    keep: int = 100_000
 
     def __post_init__(self) -> None:
         owner = "validation"
@@ -95,6 +100,7 @@ class ValidationSettings:
         require(self.ss_window > 0, ValidationError, owner, "ss_window", "must be > 0", self.ss_window)
         require(self.chunk >= 1, ValidationError, owner, "chunk", "must be >= 1", self.chunk)
         require(self.worst >= 0, ValidationError, owner, "worst", "must be >= 0", self.worst)
+        require(self.keep >= 1, ValidationError, owner, "keep", "must be >= 1", self.keep)
         for pair in self.envelope:
             require(len(pair) == 2 and all(p in self.ranges for p in pair), ValidationError, owner, "envelope",
                     "each entry must be two names of validation.ranges", pair)
@@ -180,11 +186,12 @@ def scenarios_at(problem: Problem, points: Mapping[str, np.ndarray], what: str =
     return Scenarios(np.array(x0s), np.array(rs), cols, params, build)
 
 
-def sample(problem: Problem, settings: ValidationSettings, n: int, seed: int) -> Scenarios:
+def sample(problem: Problem, settings: ValidationSettings, n: int, seed: int, start: int = 0,
+           stop: int | None = None) -> Scenarios:
     """``n`` scenarios drawn uniformly over ``settings.ranges`` with generator ``seed``
-    (:meth:`ctpg.model.scenarios.Scenarios.sample`); the same seed gives the same scenarios."""
-    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
-        raise invalid(ValidationError, "validate", "samples", "must be a positive integer", n)
+    (:meth:`ctpg.model.scenarios.Scenarios.sample`); the same seed gives the same scenarios.
+    ``start``/``stop``: scenarios ``start..stop-1`` of those ``n`` alone (the same numbers)."""
+    check_samples(n)
     if not settings.ranges:
         raise ValidationError("validation.ranges: no uncertainty model (give [validation.ranges] name = [low, high])")
     names = list(settings.ranges)
@@ -192,7 +199,14 @@ def sample(problem: Problem, settings: ValidationSettings, n: int, seed: int) ->
     params = tuple(k for k in names if roles[k][0] == "param")
     for end in (0, 1):
         problem.parameters.check({k: settings.bounds[k][end] for k in params}, "validation.ranges")
-    return Scenarios.sample(int(n), settings.bounds, point_builder(problem, names), int(seed), params=params)
+    return Scenarios.sample(int(n), settings.bounds, point_builder(problem, names), int(seed), params=params,
+                            start=int(start), stop=None if stop is None else int(stop))
+
+
+def check_samples(n: Any) -> None:
+    """Raise :class:`ValidationError` unless ``n`` is a positive integer."""
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
+        raise invalid(ValidationError, "validate", "samples", "must be a positive integer", n)
 
 
 # ------------------------------------------------------------ simulation
@@ -253,9 +267,10 @@ def _compile_chunk(problem: Problem, peaks: Sequence[str], chunk: int, ts: np.nd
 
 
 def simulate(problem: Problem, p: Any, scenarios: Scenarios, settings: ValidationSettings, *, label: str = "",
-             on_chunk: Callable[[str, int, int], None] | None = None) -> Results:
+             on_chunk: Callable[[str, int, int], None] | None = None, pad_to: int | None = None) -> Results:
     """Run ``problem`` at parameters ``p`` on ``scenarios`` in chunks of ``settings.chunk``
-    (the last one padded); per-scenario cost, status and metrics. ``on_chunk(label, done, total)``
+    (the last one padded; ``pad_to``: the compiled chunk size, when ``scenarios`` is one chunk
+    of a larger sample); per-scenario cost, status and metrics. ``on_chunk(label, done, total)``
     after each chunk."""
     prob = problem if scenarios is problem.scenarios else problem.with_(scenarios=scenarios)
     for s in settings.peaks:
@@ -264,7 +279,8 @@ def simulate(problem: Problem, p: Any, scenarios: Scenarios, settings: Validatio
         except ValueError as exc:
             raise ValidationError(f"validation.peaks: {exc}") from None
     ts = save_times(prob)
-    n, chunk = len(scenarios), min(settings.chunk, len(scenarios))
+    n = len(scenarios)
+    chunk = pad_to if pad_to is not None else min(settings.chunk, n)
     fn = _chunk_function(problem, prob, settings.peaks, chunk, ts)
     x0, r, theta = (np.asarray(a) for a in prob.scenario_arrays())
     p = jnp.asarray(p, prob.p0.dtype)
@@ -435,7 +451,8 @@ class ControllerSummary:
     """One controller's validation (:func:`summarise`): sample size and seed, the failure rate with its
     Wilson 95 % interval and the failures by status, percentiles of every metric (``p50``, ``p90``,
     ``p99``, ``max``, ``n``), the worst scenarios (each with its ``replay`` line), where failures and cost
-    concentrate, and the time it took on how many devices."""
+    concentrate, and the time it took on how many devices. ``kept``: the scenarios the percentiles and
+    the concentration come from, when fewer than ``n`` (:attr:`ValidationSettings.keep`)."""
 
     label: str
     n: int
@@ -448,61 +465,187 @@ class ControllerSummary:
     concentration: dict[str, Any]
     wall_s: float = 0.0
     n_devices: int = 1
+    kept: int | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The ``--json`` object (and ``summary.json``'s top level)."""
-        return dataclasses.asdict(self)
+        out = dataclasses.asdict(self)
+        if out["kept"] is None:
+            del out["kept"]
+        return out
 
 
-def summarise(ctrl: Controller, scen: Scenarios, res: Results, seed: int, n_worst: int) -> ControllerSummary:
-    """The summary of one controller."""
-    n, k = len(res.cost), int(np.sum(res.failed))
+class _Worst:
+    """The ``k`` costliest scenarios of a stream (exact), worst first; ties by index."""
+
+    def __init__(self, k: int):
+        self.k, self.heap = k, []  # min-heap on (cost, -index): its root is the first to go
+
+    def add(self, ctrl: Controller, scen: Scenarios, res: Results, start: int) -> None:
+        if self.k == 0:
+            return
+        idx = np.arange(len(res.cost))
+        labels = list(ctrl.problem.scenarios.labels)
+        for j in np.lexsort((idx, -res.cost))[: self.k]:
+            key = (float(res.cost[j]), -(start + int(j)))
+            if len(self.heap) == self.k and key <= self.heap[0][0]:
+                break  # the rest of this chunk is cheaper still
+            point = scen.point(int(j))
+            entry = {"index": start + int(j), **point, "cost": float(res.cost[j]), "status": STATUS_NAMES[int(res.status[j])],
+                     **{m: finite_or_none(float(v[j])) for m, v in res.metrics.items()},
+                     "replay": ctrl.replay.command(point, ctrl.problem.parameters.names, labels)}
+            item = (key, entry)
+            heapq.heappush(self.heap, item) if len(self.heap) < self.k else heapq.heapreplace(self.heap, item)
+
+    def entries(self) -> list[dict[str, Any]]:
+        return [e for _, e in sorted(self.heap, key=lambda kv: kv[0], reverse=True)]
+
+
+class _Reservoir:
+    """A uniform sample of at most ``size`` rows of a stream of column chunks: every row, in order,
+    while the stream is no longer; then Vitter's algorithm R, a chunk at a time.
+
+    Reference: J. S. Vitter, "Random sampling with a reservoir", ACM Trans. Math. Softw. 11 (1985) 37-57.
+    """
+
+    def __init__(self, size: int, seed: int):
+        self.size, self.seen = int(size), 0
+        self.rng = np.random.default_rng([int(seed), 1985])  # its own stream: the samples do not move
+        self.parts: list[dict[str, np.ndarray]] | None = []
+        self.cols: dict[str, np.ndarray] = {}
+
+    def add(self, cols: dict[str, np.ndarray]) -> None:
+        m = len(next(iter(cols.values())))
+        take = min(max(self.size - self.seen, 0), m)
+        if take:
+            self.parts.append({k: np.array(v[:take]) for k, v in cols.items()})  # type: ignore[union-attr]
+        if take < m:
+            if self.parts is not None:
+                self.cols, self.parts = self.columns(), None
+            i = self.seen + np.arange(take, m)  # the rows' indices in the stream
+            accept = self.rng.random(m - take) < self.size / (i + 1.0)
+            slots = self.rng.integers(0, self.size, size=int(accept.sum()))
+            for k, v in cols.items():
+                self.cols[k][slots] = v[take:][accept]  # in stream order: a later row wins a shared slot
+        self.seen += m
+
+    def columns(self) -> dict[str, np.ndarray]:
+        if self.parts is None:
+            return self.cols
+        return {k: np.concatenate([q[k] for q in self.parts]) for k in self.parts[0]} if self.parts else {}
+
+
+def summarise(ctrl: Controller, scen: Scenarios, res: Results, seed: int, n_worst: int, *, n: int | None = None,
+              status_counts: Mapping[int, int] | None = None, worst: list[dict[str, Any]] | None = None) -> ControllerSummary:
+    """The summary of one controller from its results ``res`` on ``scen``; percentiles and the
+    concentration always from these, the failure rate, its interval and the worst list from
+    ``n``/``status_counts``/``worst`` when given (a stream longer than what was kept)."""
+    if status_counts is None:
+        status_counts = {int(s): int(np.sum(res.status == s)) for s in np.unique(res.status)}
+    n = len(res.cost) if n is None else n
+    k = sum(c for s, c in status_counts.items() if s != OK)
     lo, hi = wilson_interval(k, n)
-    order = np.lexsort((np.arange(n), -res.cost))[:n_worst]
-    worst = []
-    for j in order:
-        worst.append({"index": int(j), **scen.point(int(j)), "cost": float(res.cost[j]), "status": STATUS_NAMES[int(res.status[j])],
-                      **{m: finite_or_none(float(v[j])) for m, v in res.metrics.items()},
-                      "replay": ctrl.replay.command(scen.point(int(j)), ctrl.problem.parameters.names,
-                                                    list(ctrl.problem.scenarios.labels))})
-    by_status = {STATUS_NAMES[int(s)]: int(np.sum(res.status == s)) for s in np.unique(res.status)}
+    if worst is None:
+        w = _Worst(n_worst)
+        w.add(ctrl, scen, res, 0)
+        worst = w.entries()
+    by_status = {STATUS_NAMES[s]: int(status_counts[s]) for s in sorted(status_counts)}
     return ControllerSummary(
         label=ctrl.label, n=n, seed=int(seed), failure_rate=k / n, failure_ci=[lo, hi], failures_by_status=by_status,
         metrics={"cost": percentiles(res.cost), **{m: percentiles(v) for m, v in res.metrics.items()}},
-        worst=worst, concentration=concentration(scen, res))
+        worst=worst, concentration=concentration(scen, res), kept=len(res.cost) if len(res.cost) < n else None)
 
 
 @dataclasses.dataclass(frozen=True)
 class Validation:
-    """Controllers validated on one sample set (:func:`validate`): the scenarios, per controller its
-    :class:`Results` and its summary (:func:`summarise`, JSON-able, with ``wall_s`` and ``n_devices``)."""
+    """Controllers validated on one sample set (:func:`validate`): the scenarios kept in memory and,
+    per controller, its :class:`Results` on them (all ``n`` scenarios up to ``settings.keep``), its
+    summary (:func:`summarise`, JSON-able, with ``wall_s`` and ``n_devices``), and whether the run
+    was interrupted (the summaries then cover the scenarios done, ``n``)."""
 
     scenarios: Scenarios
     controllers: list[Controller]
     results: list[Results]
     summaries: list[ControllerSummary]
     settings: ValidationSettings
+    requested: int = 0
+    interrupted: bool = False
+
+    @property
+    def n(self) -> int:
+        """The scenarios simulated (fewer than :attr:`requested` after an interrupt)."""
+        return self.summaries[0].n
 
     def to_json(self, command: str = "") -> dict[str, Any]:
         """``summary.json``: the first controller's summary, the settings, the command and the others' summaries."""
         s = [x.to_json() for x in self.summaries]
-        return {**s[0], "settings": dataclasses.asdict(self.settings), "command": command, **({"compare": s[1:]} if len(s) > 1 else {})}
+        extra = {"interrupted": True, "requested": self.requested} if self.interrupted else {}
+        return {**s[0], "settings": dataclasses.asdict(self.settings), "command": command, **extra,
+                **({"compare": s[1:]} if len(s) > 1 else {})}
 
 
 def validate(controllers: Sequence[Controller], settings: ValidationSettings, n: int, seed: int, *,
-             on_chunk: Callable[[str, int, int], None] | None = None) -> Validation:
+             on_chunk: Callable[[str, int, int], None] | None = None,
+             on_rows: Callable[[int, Scenarios, list[Results]], None] | None = None) -> Validation:
     """Validate each controller on the same ``n`` scenarios drawn with ``seed`` (from the first
     controller's problem; each controller's own problem builds them from the same values).
-    ``on_chunk(label, done, total)`` is called after every chunk (progress)."""
+
+    The samples are drawn, simulated and summarised a chunk (``settings.chunk``) at a time, so
+    memory is O(chunk + keep) for any ``n``: counts and the worst list are exact over all of them,
+    percentiles, concentration and figures come from the (at most ``settings.keep``) kept ones.
+    ``on_chunk(label, done, total)`` is called before the first chunk and after every chunk
+    (progress), ``on_rows(start, scenarios, results)`` with every chunk's rows (e.g. to stream them
+    to a file). Ctrl-C after the first chunk ends the run with what is done (``interrupted``).
+    """
     if not controllers:
         raise ValidationError("validate: no controller given")
-    scen = sample(controllers[0].problem, settings, n, seed)
+    check_samples(n)
+    first = controllers[0].problem
+    chunk = min(settings.chunk, int(n))
+    sample(first, settings, n, seed, 0, 1)  # the model's errors before any work
+    worst = [_Worst(settings.worst) for _ in controllers]
+    counts: list[dict[int, int]] = [{} for _ in controllers]
+    walls = [0.0] * len(controllers)
+    kept = _Reservoir(settings.keep, seed)
+    done, interrupted, params = 0, False, ()
+    if on_chunk is not None:
+        on_chunk("", 0, n)
+    try:
+        for start in range(0, n, chunk):
+            scen = sample(first, settings, n, seed, start, min(n, start + chunk))
+            params = tuple(scen.params)
+            results = []
+            for i, c in enumerate(controllers):
+                own = scen if i == 0 else scenarios_at(c.problem, scen.labels)
+                t = time.perf_counter()
+                res = simulate(c.problem, c.p, own, settings, label=c.label, pad_to=chunk)
+                walls[i] += time.perf_counter() - t
+                worst[i].add(c, scen, res, start)
+                for st, k in zip(*np.unique(res.status, return_counts=True)):
+                    counts[i][int(st)] = counts[i].get(int(st), 0) + int(k)
+                results.append(res)
+            cols = {"x0": scen.x0, "r": scen.r, **{f"label:{k}": v for k, v in scen.labels.items()}}
+            for i, res in enumerate(results):
+                cols.update({f"{i}:cost": res.cost, f"{i}:status": res.status, f"{i}:t_end": res.t_end,
+                             **{f"{i}:m:{m}": v for m, v in res.metrics.items()}})
+            kept.add(cols)
+            if on_rows is not None:
+                on_rows(start, scen, results)
+            done = start + len(scen)
+            if on_chunk is not None:
+                on_chunk("", done, n)
+    except KeyboardInterrupt:
+        if done == 0:
+            raise
+        interrupted = True
+    cols = kept.columns()
+    labels = {k[len("label:"):]: v for k, v in cols.items() if k.startswith("label:")}
+    scen_kept = Scenarios(cols["x0"], cols["r"], labels, {k: labels[k] for k in params}, point_builder(first, list(labels)))
     results, summaries = [], []
-    for c in controllers:
-        own = scen if c is controllers[0] else scenarios_at(c.problem, scen.labels)
-        t = time.perf_counter()
-        res = simulate(c.problem, c.p, own, settings, label=c.label, on_chunk=on_chunk)
-        wall = time.perf_counter() - t
+    for i, c in enumerate(controllers):
+        metrics = {k.split(":", 2)[2]: v for k, v in cols.items() if k.startswith(f"{i}:m:")}
+        res = Results(c.label, cols[f"{i}:cost"], cols[f"{i}:status"], cols[f"{i}:t_end"], metrics)
         results.append(res)
-        summaries.append(dataclasses.replace(summarise(c, scen, res, seed, settings.worst), wall_s=wall, n_devices=len(split_devices())))
-    return Validation(scen, list(controllers), results, summaries, settings)
+        summ = summarise(c, scen_kept, res, seed, settings.worst, n=done, status_counts=counts[i], worst=worst[i].entries())
+        summaries.append(dataclasses.replace(summ, wall_s=walls[i], n_devices=len(split_devices())))
+    return Validation(scen_kept, list(controllers), results, summaries, settings, requested=int(n), interrupted=interrupted)
