@@ -216,3 +216,71 @@ def test_simulate_json_with_failing_scenarios_is_strict_json(capsys, tmp_path):
     assert cli.main(["simulate", "missile", "--config", str(cfg), "--gains", "1e6,1e6,1e6"]) == 0
     text = capsys.readouterr().out
     assert "status=left valid region" in text and "t_end=" in text
+
+
+def _leftovers(folder):
+    return sorted(str(p) for p in folder.rglob(".*") if ".tmp" in p.name)
+
+
+def test_file_faults_are_one_line_naming_the_path_and_the_cause(tmp_path, capsys, monkeypatch):
+    import errno
+    from pathlib import Path
+
+    afile = tmp_path / "afile"
+    afile.write_text("not a folder")
+    cases = [
+        (["train", "pendulum", "--out", str(afile / "run")], f"{afile / 'run'}: a part of the path is a file, not a folder"),
+        (["train", "pendulum", "--out", str(afile)], f"{afile}: exists and is a file, not a folder"),
+        (["simulate", "pendulum", "--gains", "5,0.5,1", "--csv", str(tmp_path)], f"{tmp_path}: is a folder, not a file"),
+        (["validate", "pendulum", "--samples", "2", "--gains", "5,0.5,1", "--out", str(afile / "v")],
+         f"{afile / 'v'}: a part of the path is a file, not a folder"),
+    ]
+    for argv, message in cases:
+        assert cli.main(argv) == 2, argv
+        err = capsys.readouterr().err
+        assert err.strip().endswith(message) and "Traceback" not in err and "Errno" not in err and err.count("\n") == 1, err
+    mkdir = Path.mkdir  # a folder the user may not write (as root, chmod does not stop us: the refusal is mocked)
+
+    def refused(self, *a, **k):
+        if self.name == "locked":
+            raise PermissionError(errno.EACCES, "Permission denied", str(self))
+        return mkdir(self, *a, **k)
+
+    monkeypatch.setattr(Path, "mkdir", refused)
+    assert cli.main(["train", "pendulum", "--out", str(tmp_path / "locked"), "--no-progress"]) == 2
+    assert capsys.readouterr().err.strip().endswith(f"{tmp_path / 'locked'}: permission denied")
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def test_a_read_only_out_folder_is_one_line(tmp_path, capsys):
+    ro = tmp_path / "ro"
+    ro.mkdir(mode=0o555)
+    assert cli.main(["train", "pendulum", "--out", str(ro / "run"), "--no-progress"]) == 2
+    assert capsys.readouterr().err.strip().endswith(f"{ro / 'run'}: permission denied")
+
+
+def test_a_full_disk_stops_the_run_cleanly_and_the_resume_continues_it(tmp_path, small_config, capsys, monkeypatch, reference):
+    """The disk fills at the fourth checkpoint: one line, exit 2, no temporary file left (they kept a
+    full disk full); once there is room, the resume gives the uninterrupted history."""
+    import errno
+
+    from ctpg.reporting import files
+
+    calls = {"n": 0}
+    fsync = os.fsync
+
+    def filling(fd):
+        calls["n"] += 1
+        if calls["n"] > 12:  # problem.json, meta.json, config.toml and a few checkpoints fit
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return fsync(fd)
+
+    monkeypatch.setattr(files.os, "fsync", filling)
+    out = tmp_path / "run"
+    assert cli.main(["train", "pendulum", "--config", small_config, "--out", str(out), "--no-progress", "--no-figures"]) == 2
+    err = capsys.readouterr().err
+    assert "no space left on the device" in err and "Traceback" not in err, err
+    assert _leftovers(tmp_path) == []
+    monkeypatch.setattr(files.os, "fsync", fsync)
+    assert cli.main(["train", "pendulum", "--resume", "--out", str(out), "--no-progress", "--no-figures"]) == 0
+    assert history(out) == history(reference)

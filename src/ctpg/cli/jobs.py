@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import errno
+import io
 import json
 import shutil
 import sys
@@ -29,7 +31,7 @@ from ctpg.model.signals import column_names
 from ctpg.optimise.records import Record, TrainState
 from ctpg.reporting.analysis import write_analysis
 from ctpg.reporting.export import write_export
-from ctpg.reporting.files import atomic_write_text
+from ctpg.reporting.files import atomic_write_bytes, atomic_write_text
 from ctpg.reporting.progress import bar as progress_bar
 from ctpg.reporting.validation import SamplesCsv, _slug, samples_csv_bytes, write_validation
 from ctpg.runs import config as cfgmod
@@ -245,6 +247,9 @@ def simulate_job(cfg: ExperimentConfig, *, gains: tuple[float, ...] | None = Non
     from ctpg.model.policies import Constant
     from ctpg.signoff.simulation import simulate
 
+    for flag, path in (("--csv", csv_path), ("--plot", plot_path)):  # before the simulation, not after it
+        if path and Path(path).is_dir():
+            raise IsADirectoryError(errno.EISDIR, f"{flag}: is a folder", path)
     prob = _build_problem(cfg)
     extra = set(scenario or {}) - set(prob.scenarios.labels)
     if scenario and not (extra and extra <= {*prob.names.x, *prob.names.r}):
@@ -587,7 +592,9 @@ def validate_job(source: str, *, samples: int, seed: int, case: str | None = Non
     for i, c in enumerate(controllers):  # replayable: a policy without a file gets one
         if not c.replay.has_policy_file:
             path = out_dir / f"params_{_slug(c.label)}.npy"
-            np.save(path, np.asarray(c.p, float))
+            buf = io.BytesIO()
+            np.save(buf, np.asarray(c.p, float))
+            atomic_write_bytes(path, buf.getvalue())
             controllers[i] = dataclasses.replace(c, replay=dataclasses.replace(c.replay, params=str(path)))
     primary = distributed.is_primary()
     show = progress and primary

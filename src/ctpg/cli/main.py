@@ -11,9 +11,11 @@ naming the problem and exit with status 2.
 from __future__ import annotations
 
 import argparse
+import errno
 import json
 import math
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -445,6 +447,33 @@ def _joined_values(argv: list[str]) -> list[str]:
     return out
 
 
+#: What an operating-system error means to the person who named the path.
+_OS_WORDS = {
+    errno.EEXIST: "exists and is a file, not a folder",
+    errno.ENOTDIR: "a part of the path is a file, not a folder",
+    errno.EISDIR: "is a folder, not a file",
+    errno.ENOENT: "no such file or folder",
+    errno.EACCES: "permission denied",
+    errno.EPERM: "permission denied",
+    errno.EROFS: "the file system is read-only",
+    errno.ENOSPC: "no space left on the device (the partial file was removed)",
+    errno.EDQUOT: "disk quota exceeded (the partial file was removed)",
+    errno.ENAMETOOLONG: "the name is too long",
+}
+
+
+def os_error_text(exc: OSError) -> str:
+    """One line for a file fault: the path (the file meant, not its temporary stand-in) and the cause in words."""
+    if exc.errno is None or exc.filename is None:
+        return str(exc)
+    path = Path(os.fsdecode(exc.filename))
+    m = re.fullmatch(r"\.(.+)\.(?:tmp\d+|\d+\.tmp)", path.name)  # an atomic write's temporary file
+    if m:
+        path = path.with_name(m.group(1))
+    words = _OS_WORDS.get(exc.errno, (exc.strerror or str(exc)).lower())
+    return f"{path}: {words}"
+
+
 def main(argv: list[str] | None = None) -> int:
     from ctpg.model.policies import PolicyError
     from ctpg.model.problem import ProblemError
@@ -467,8 +496,11 @@ def main(argv: list[str] | None = None) -> int:
             who = f"{args.command} (process {distributed.process_index()} of {distributed.process_count()})"
         return int(args.func(args) or 0)
     except (AnalysisError, ConfigError, ParameterError, PolicyError, ProblemError, RunError, RunLockedError, ValidationError,
-            FileNotFoundError, FileExistsError, ValueError) as exc:
+            ValueError) as exc:
         print(f"ctpg {who}: error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # a file fault: the path and the cause, no traceback
+        print(f"ctpg {who}: error: {os_error_text(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"ctpg {who}: interrupted", file=sys.stderr)

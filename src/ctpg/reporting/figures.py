@@ -33,6 +33,7 @@ point is marked with a cross.
 
 from __future__ import annotations
 
+import io
 import math
 import os
 from collections.abc import Callable, Mapping, Sequence
@@ -52,6 +53,7 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
 from ctpg.model.signals import SignalNames
+from ctpg.reporting.files import atomic_write_bytes
 from ctpg.signoff.simulation import Trajectories
 
 PathLike = str | os.PathLike[str]
@@ -71,14 +73,17 @@ def new_figure(figsize: tuple[float, float], layout: str | None = "constrained")
 
 
 def save(fig: Figure, path: PathLike, dpi: int = DPI, tight: bool = False) -> Path:
-    """Write ``fig`` as PNG (parent folders created) and release it."""
+    """Write ``fig`` as PNG (parent folders created; atomically, :func:`ctpg.reporting.files.atomic_write_bytes`)
+    and release it."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     extra: dict[str, Any] = {"bbox_inches": "tight", "pad_inches": 0.2} if tight else {}
+    buf = io.BytesIO()
     try:
-        fig.savefig(path, dpi=dpi, format="png", facecolor="white", **extra)
+        fig.savefig(buf, dpi=dpi, format="png", facecolor="white", **extra)
     finally:
         fig.clear()
+    atomic_write_bytes(path, buf.getvalue())
     return path
 
 

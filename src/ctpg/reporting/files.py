@@ -12,13 +12,22 @@ import numpy as np
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file beside it, removed again when the write
+    fails (a full disk, an interrupt): a failed write leaves neither a truncated file nor the
+    temporary one (which would keep a full disk full)."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError) and exc.filename is None:  # a failed write() names no file: name the one meant
+            raise type(exc)(exc.errno, exc.strerror, str(path)) from exc
+        raise
 
 
 def atomic_write_text(path: Path, text: str) -> None:

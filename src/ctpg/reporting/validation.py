@@ -88,10 +88,13 @@ class SamplesCsv:
         self.file: Any = None
 
     def __call__(self, start: int, scen: Scenarios, results: Sequence[Results]) -> None:
-        if self.file is None:
-            self.file = open(self.tmp, "w")  # closed by commit or discard
-            self.file.write(_head(scen, results) + "\n")
-        self.file.write("\n".join(_rows(start, scen, results)) + "\n")
+        try:
+            if self.file is None:
+                self.file = open(self.tmp, "w")  # closed by commit or discard
+                self.file.write(_head(scen, results) + "\n")
+            self.file.write("\n".join(_rows(start, scen, results)) + "\n")
+        except OSError as exc:  # a full disk, say: name the file meant
+            raise type(exc)(exc.errno, exc.strerror, str(self.path)) from exc
 
     def commit(self) -> None:
         if self.file is not None:

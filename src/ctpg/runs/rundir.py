@@ -121,10 +121,14 @@ def save_checkpoint(run_dir: Path, state: TrainState) -> None:
         tmp = run_dir / f".{PREVIOUS_CHECKPOINT}.tmp{os.getpid()}"
         tmp.unlink(missing_ok=True)
         try:
-            os.link(path, tmp)
-        except OSError:  # no hard links here
-            shutil.copyfile(path, tmp)
-        os.replace(tmp, run_dir / PREVIOUS_CHECKPOINT)
+            try:
+                os.link(path, tmp)
+            except OSError:  # no hard links here
+                shutil.copyfile(path, tmp)
+            os.replace(tmp, run_dir / PREVIOUS_CHECKPOINT)
+        except BaseException:  # a full disk, say: no temporary copy left behind
+            tmp.unlink(missing_ok=True)
+            raise
     atomic_write_bytes(path, _MAGIC + hashlib.sha256(body).hexdigest().encode() + b"\n" + body)
 
 
