@@ -33,13 +33,23 @@ def test_params_files(tmp_path):
         rundir.load_params(tmp_path / "missing.npy")
 
 
+def test_a_two_dimensional_npy_is_refused(tmp_path):
+    np.save(tmp_path / "p.npy", np.ones((2, 3)))
+    with pytest.raises(ValueError, match=r"shape \(2, 3\); parameters are one flat vector"):
+        rundir.load_params(tmp_path / "p.npy")
+
+
 @pytest.mark.parametrize(
     "name, content, message",
     [
         ("keys.json", '{"foo": 1}', 'has no "best" entry \\(keys: foo\\)'),
         ("broken.json", "[1.0, 2.", "not valid JSON"),
-        ("text.json", '["a", "b"]', "holds list values that are not numbers"),
-        ("text2.json", '{"best": "abc"}', "holds str values that are not numbers"),
+        ("text.json", '["a", "b"]', r"holds 'a' \(str\) where a number belongs"),
+        ("text2.json", '{"best": "abc"}', "holds a str, not a list"),
+        ("numeric_strings.json", '["1", "2.5"]', r"holds '1' \(str\) where a number belongs"),
+        ("booleans.json", "[true, false, 1.0]", r"holds True \(bool\) where a number belongs"),
+        ("nested.json", "[[1, 2], [3, 4]]", "holds a nested list where a number belongs"),
+        ("scalar.json", "3.5", "holds a float, not a list"),
         ("bad.npy", "not numpy", "not a readable .npy array"),
         ("p.txt", "1 2 3", "must be a .npy or .json file"),
     ],

@@ -90,6 +90,19 @@ def test_user_problem_evaluates_simulates_and_plots(capsys, user_run, small_conf
     assert (user_run / "figures" / "gain_history.png").exists()
 
 
+def test_evaluate_params_run_dir_uses_the_runs_config_or_refuses_the_mix(user_run, small_config, tmp_path, capsys):
+    best = json.loads((user_run / "summary.json").read_text())["best_J"]
+    assert cli.main(["evaluate", SPEC, "--params", str(user_run), "--json"]) == 0  # no --config: the run's own
+    assert json.loads(capsys.readouterr().out)["J"] == pytest.approx(best, rel=1e-12)
+    other = tmp_path / "other.toml"
+    other.write_text(Path(small_config).read_text().replace("setpoints = [1.0]", "setpoints = [0.5]"))
+    assert cli.main(["evaluate", SPEC, "--config", str(other), "--params", str(user_run)]) == 2
+    err = capsys.readouterr().err
+    assert "problem.setpoints: [1.0] in" in err and "[0.5] here" in err and "params_best.npy" in err
+    assert cli.main(["evaluate", "pendulum", "--params", str(user_run)]) == 2
+    assert f"that run trained {SPEC}, not pendulum" in capsys.readouterr().err
+
+
 def test_load_run_needs_no_history(user_run, tmp_path):
     """A run directory of a config and parameters alone (as examples/run_dir_from_params.py writes) loads, with no history."""
     bare = tmp_path / "bare"
@@ -106,7 +119,13 @@ def test_a_failing_factory_leaves_no_run_directory(tmp_path, capsys):
     bad.write_text("def make_problem():\n    raise ValueError('the plant file has a typo')\n")
     out = tmp_path / "runs" / "never"
     assert cli.main(["train", f"{bad}:make_problem", "--out", str(out), "--no-progress"]) == 2
-    assert "the plant file has a typo" in capsys.readouterr().err and not out.exists()
+    err = capsys.readouterr().err
+    assert "the plant file has a typo" in err and f"(at {bad}:2)" in err and not out.exists()  # the user's file and line
+    bad = tmp_path / "bad2.py"
+    bad.write_text("import ctpg\n\ndef make_problem():\n    return ctpg.Problem(plant=None)\n")  # a TypeError inside ctpg's call
+    assert cli.main(["train", f"{bad}:make_problem", "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "TypeError" in err and f"(at {bad}:4)" in err
 
 
 def test_load_run_round_trip(user_run):

@@ -169,6 +169,33 @@ def plot_run(out: Path) -> list[Path]:
 
 
 # -------------------------------------------------------------------- evaluate
+#: The config sections that make the problem a run's parameters belong to (not the optimiser's).
+_PROBLEM_SECTIONS = ("experiment", "problem", "solver", "gradient")
+
+
+def run_config(run: Path, problem: str, cfg: ExperimentConfig, *, explicit: bool) -> ExperimentConfig:
+    """The config to use with ``--params RUN_DIR``: the run's own (``RUN_DIR/config.toml``).
+
+    ``problem`` must be the run's; with ``explicit`` (``--case``/``--config`` given) the config they
+    make, ``cfg``, must agree with the run's on the problem, else the mix is refused, naming what
+    differs (to use the parameters on another config, name ``RUN_DIR/params_best.npy``).
+    """
+    rcfg = cfgmod.from_dict(cfgmod.read_toml(run / "config.toml"))
+    theirs = rcfg.experiment.problem
+    if theirs != problem and cfgmod.resolve_system(theirs).factory is not cfgmod.resolve_system(problem).factory:
+        raise ValueError(f"--params {run}: that run trained {theirs}, not {problem}")
+    if explicit:
+        a, b = rcfg.to_dict(), cfg.to_dict()
+        diff = [f"{sec}.{k}: {a.get(sec, {}).get(k)!r} in {run / 'config.toml'}, {b.get(sec, {}).get(k)!r} here"
+                for sec in _PROBLEM_SECTIONS for k in sorted(set(a.get(sec, {})) | set(b.get(sec, {})))
+                if k not in ("seed", "schedule") and a.get(sec, {}).get(k) != b.get(sec, {}).get(k)]
+        if diff:
+            raise ValueError(f"--params {run} goes with the run's own config, which differs from the one given: "
+                             + "; ".join(diff) + f" (drop --case/--config, or pass {run / 'params_best.npy'} to use the "
+                             "parameters on that config)")
+    return rcfg
+
+
 def starting_params(problem: Problem, params: str | None, init: str | None) -> np.ndarray:
     """``--params`` (a file or run directory), ``--init zeros``, or the policy's own initial values."""
     if params is not None:

@@ -40,9 +40,13 @@ def _host_devices() -> None:
 
 
 def _config(args: argparse.Namespace) -> Any:
+    from ctpg.cli import jobs
     from ctpg.runs import config as cfgmod
 
     cfg = cfgmod.load(args.problem, args.case, args.config, getattr(args, "schedule", None))
+    params = getattr(args, "params", None)
+    if params is not None and (Path(params) / "config.toml").is_file():  # a run's parameters go with the run's config
+        cfg = jobs.run_config(Path(params), args.problem, cfg, explicit=args.case is not None or args.config is not None)
     changes: dict[str, dict[str, Any]] = {}
     if getattr(args, "seed", None) is not None:
         changes.setdefault("experiment", {})["seed"] = args.seed

@@ -40,6 +40,7 @@ from ctpg.model._validation import ConfigError, _coerce, _keys, reworded, sectio
 from ctpg.model.system import System
 from ctpg.optimise.phases import BFGS, Adam
 from ctpg.runs.registry import BUILTIN, DEFAULT
+from ctpg.runs.sources import user_line
 from ctpg.solve import gradients
 
 
@@ -132,7 +133,9 @@ def call_factory(factory: Callable[..., Any], table: Mapping[str, Any], seed: in
     except ConfigError:
         raise
     except (TypeError, ValueError) as exc:
-        raise ConfigError(reworded(exc, "problem") or f"problem: {type(exc).__name__}: {exc}") from None
+        where = user_line(exc)  # the user's file and line, which the one-line error would otherwise lose
+        text = reworded(exc, "problem") or f"problem: {type(exc).__name__}: {exc}"
+        raise ConfigError(text + (f" (at {where})" if where else "")) from None
     if not isinstance(problem, Problem):
         raise ConfigError(f"the problem's factory {factory.__name__} returned {type(problem).__name__}, not a ctpg.Problem")
     return problem

@@ -20,7 +20,6 @@ import inspect
 import json
 import math
 import sys
-import sysconfig
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -37,6 +36,7 @@ from ctpg.optimise.tune import AbstractObserver, tune
 from ctpg.reporting.files import atomic_write_text, write_json
 from ctpg.reporting.progress import ConsoleProgress
 from ctpg.runs import rundir
+from ctpg.runs.sources import is_user_file
 from ctpg.solve import distributed
 from ctpg.solve.ensemble import Ensemble
 from ctpg.solve.gradients import AbstractGradientMethod, Interpolating
@@ -88,10 +88,6 @@ def describe_problem(problem: Problem, method: AbstractGradientMethod, phases: S
     }
 
 
-_OWN = Path(__file__).resolve().parents[1]  # the ctpg package
-_LIBRARIES = {Path(sysconfig.get_paths()[k]).resolve() for k in ("stdlib", "purelib", "platlib")}
-
-
 def source_files(problem: Problem, extra: Sequence[str | Path] = ()) -> list[Path]:
     """The files that define the problem's plant, structure, policy and cost functions, and
     ``extra``, outside ctpg and the installed libraries: the user's code, whose edit makes another
@@ -107,9 +103,8 @@ def source_files(problem: Problem, extra: Sequence[str | Path] = ()) -> list[Pat
             continue
         if f is None:
             continue
-        path = Path(f).resolve()
-        if path.is_file() and not any(path.is_relative_to(d) for d in (_OWN, *_LIBRARIES)):
-            found.add(path)
+        if is_user_file(f):
+            found.add(Path(f).resolve())
     return sorted(found)
 
 

@@ -317,15 +317,20 @@ def load_params(path: str | Path, n: int | None = None) -> np.ndarray:
             if "best" not in data:
                 raise ValueError(f"{path}: has no \"best\" entry (keys: {', '.join(map(str, data)) or 'none'}); expected {expected}")
             data = data["best"]
-        try:
-            p = np.asarray(data, dtype=float)
-        except (TypeError, ValueError):
-            raise ValueError(f"{path}: holds {type(data).__name__} values that are not numbers; expected {expected}") from None
+        if not isinstance(data, list):
+            raise ValueError(f"{path}: holds a {type(data).__name__}, not a list; expected {expected}")
+        bad = next((v for v in data if isinstance(v, bool) or not isinstance(v, int | float)), None)
+        if bad is not None:
+            what = "a nested list" if isinstance(bad, list) else f"{bad!r} ({type(bad).__name__})"
+            raise ValueError(f"{path}: holds {what} where a number belongs; expected {expected}")
+        p = np.asarray(data, dtype=float)
     else:
         raise ValueError(f"{path}: parameters must be a .npy or .json file, or a run directory")
     if p.dtype.kind not in "fiu":
         raise ValueError(f"{path}: holds {p.dtype} values, not numbers")
-    p = np.asarray(p, dtype=float).ravel()
+    if p.ndim != 1:
+        raise ValueError(f"{path}: holds an array of shape {p.shape}; parameters are one flat vector (shape (n,))")
+    p = np.asarray(p, dtype=float)
     if n is not None and p.size != n:
         raise ValueError(f"{path}: holds {p.size} parameters, the policy needs {n}")
     if not np.all(np.isfinite(p)):
