@@ -130,3 +130,56 @@ def test_random_parameter_files_load_or_raise_value_error(suffix, content):
             assert str(f) in str(exc)
             return
         assert p.ndim == 1 and np.all(np.isfinite(p))
+
+
+# ------------------------------------------------------------- the CLI's path arguments
+PATH_NAMES = st.text(st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00/"), min_size=1, max_size=30)
+PATH_KINDS = st.sampled_from(["missing", "file", "garbage", "folder", "under_a_file", "empty_folder_run", "long"])
+PATH_USES = st.sampled_from([
+    ("evaluate", "pendulum", "--params", None), ("evaluate", "pendulum", "--config", None, "--params", "missing.npy"),
+    ("plot", None), ("analyse", None), ("export", None), ("train", "pendulum", "--resume", "--out", None),
+    ("train", "pendulum", "--config", None, "--out", "{tmp}/never"), ("analyse", "{run}", "--grid", None),
+    ("validate", "pendulum", "--samples", "2", "--config", None, "--params", "missing.npy"),
+])
+
+
+def _a_path(tmp: Path, kind: str, name: str) -> str:
+    if name in (".", ".."):
+        name = f"x{name}"
+    if kind == "missing":
+        return str(tmp / name)
+    if kind == "long":
+        return str(tmp / (name * 300)[:300])  # longer than a file name may be
+    if kind == "folder":
+        (tmp / name).mkdir(exist_ok=True)
+        return str(tmp / name)
+    if kind == "empty_folder_run":
+        (tmp / name).mkdir(exist_ok=True)
+        (tmp / name / "config.toml").write_text("[experiment]\nproblem = 'pendulum'\n")
+        return str(tmp / name)
+    f = tmp / name
+    f.write_bytes(b"\x80\x81 not text" if kind == "garbage" else (name + " ?= never a valid file").encode())
+    return str(f / "below") if kind == "under_a_file" else str(f)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(PATH_USES, PATH_KINDS, PATH_NAMES)
+def test_random_path_arguments_give_one_line_errors(use, kind, name):
+    """Every path argument, pointed at something missing, a file, a folder, a path under a file, a
+    name too long or a folder that is not a run: exit 2 with one line naming the problem, never a traceback."""
+    import contextlib
+    import io
+
+    from ctpg.cli import main as cli
+
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        path = _a_path(tmp, kind, name)
+        argv = [path if a is None else a.format(tmp=tmp, run=tmp) for a in use]
+        err = io.StringIO()
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            rc = cli.main(argv)
+        text = err.getvalue().strip()
+        assert rc == 2, (argv, rc, text)
+        assert text.startswith(f"ctpg {argv[0]}: error: ") and "\n" not in text and "Traceback" not in text, (argv, text)
+        assert "Errno" not in text, (argv, text)
