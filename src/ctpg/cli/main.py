@@ -478,6 +478,11 @@ def os_error_text(exc: OSError) -> str:
     return f"{path}: {words}"
 
 
+def _one_line(text: str) -> str:
+    """An error message on one line: control characters (a newline in a file name, say) escaped."""
+    return "".join(ch if ch.isprintable() else ch.encode("unicode_escape").decode() for ch in text)
+
+
 def main(argv: list[str] | None = None) -> int:
     from ctpg.model.policies import PolicyError
     from ctpg.model.problem import ProblemError
@@ -501,10 +506,10 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except (AnalysisError, ConfigError, ParameterError, PolicyError, ProblemError, RunError, RunLockedError, ValidationError,
             ValueError) as exc:
-        print(f"ctpg {who}: error: {exc}", file=sys.stderr)
+        print(f"ctpg {who}: error: {_one_line(str(exc))}", file=sys.stderr)
         return 2
     except OSError as exc:  # a file fault: the path and the cause, no traceback
-        print(f"ctpg {who}: error: {os_error_text(exc)}", file=sys.stderr)
+        print(f"ctpg {who}: error: {_one_line(os_error_text(exc))}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"ctpg {who}: interrupted", file=sys.stderr)
