@@ -4,9 +4,10 @@ The paper trains and reports on the same grid of scenarios (Section 4). Validati
 the controller behaves *between and beyond* the grid points and when the model is wrong:
 ``N`` scenarios are drawn uniformly from an uncertainty model (:class:`ValidationSettings`,
 ``ranges``: initial-state entries, references, scenario labels and plant parameters ``theta``
-by name, seeded), simulated in fixed-size chunks through the same vmapped, device-sharded
-forward solve as training (:func:`ctpg.solve.forward.solve_forward`; memory does not grow with
-``N``), and summarised (:func:`validate`; the files are :mod:`ctpg.reporting.validation`):
+by name, seeded), drawn and simulated in fixed-size chunks through the same vmapped,
+device-sharded forward solve as training (:func:`ctpg.solve.forward.solve_forward`), and
+summarised as the chunks go (:func:`validate`: memory O(chunk + keep) for any ``N``; the files
+are :mod:`ctpg.reporting.validation`):
 
 - per scenario: the cost ``J_j = int L dt + phi`` as training counts it (a failed scenario
   costs ``problem.failure_cost``, :func:`ctpg.solve.forward.finalise`), the status (ok / left the
