@@ -26,6 +26,7 @@ from collections.abc import Sequence as _Sequence
 from pathlib import Path as _Path
 from typing import Any as _Any
 
+from ctpg.model.points import OperatingPoints
 from ctpg.model.policies import MLP, Bounded, Constant, Linear, Normalised
 from ctpg.model.precision import set_dtype
 from ctpg.model.problem import (
@@ -38,10 +39,12 @@ from ctpg.model.problem import (
     SolverSettings,
     StateBounds,
 )
+from ctpg.model.requirements import Margins, Poles
 from ctpg.model.scenarios import Scenarios
 from ctpg.model.signals import SignalNames, Surface, Tracking
 from ctpg.model.structures import LPV, PID, CompositeAdaptive, FunctionStructure, OpenLoop, StaticFeedback
 from ctpg.model.system import System
+from ctpg.optimise.constrained import AugmentedLagrangian
 from ctpg.optimise.driver import ensemble_evaluator, minimise
 from ctpg.optimise.phases import BFGS, AbstractPhase, Adam
 from ctpg.optimise.records import Evaluation, Record, StopReason, TrainResult, TrainState
@@ -91,6 +94,7 @@ def tune(
     log: "_Callable[[str], None]" = lambda s: print(s, file=_sys.stderr),
     target_J: float | None = None,
     accept_changes: bool = False,
+    constraints: "AugmentedLagrangian | None" = None,
 ) -> TrainResult:
     """Tune the policy of ``problem`` (paper, Algorithm 2) and, with ``run_dir``, record the run.
 
@@ -125,6 +129,8 @@ def tune(
             ``summary.json`` then records ``evaluations_to_target`` and ``time_to_target_s``.
         accept_changes: resume even though the problem changed; the change is recorded in
             ``problem.json`` and ``summary.json`` (``accepted_changes``).
+        constraints: how the problem's hard requirements (``Problem(requirements=...)``) are
+            enforced: :class:`AugmentedLagrangian` (its default when left out).
 
     Returns:
         :class:`ctpg.optimise.records.TrainResult` (``interrupted`` is True after Ctrl-C).
@@ -143,7 +149,8 @@ def tune(
 
         return tune_in(problem, run_dir, method=method, phases=phases, callback=callback, resume=resume,
                        progress=True if progress is None else progress, checkpoint_every=checkpoint_every, figures=figures,
-                       p0=p0, summary_extra=summary_extra, log=log, target_J=target_J, accept_changes=accept_changes)
+                       p0=p0, summary_extra=summary_extra, log=log, target_J=target_J, accept_changes=accept_changes,
+                       constraints=constraints)
     if resume:
         from ctpg.runs.recorder import RunError
 
@@ -153,7 +160,8 @@ def tune(
         from ctpg.reporting.progress import ConsoleProgress
 
         observers.append(ConsoleProgress(log))
-    return _tune(problem, method=method, phases=phases, callback=callback, p0=p0, target_J=target_J, observers=observers)
+    return _tune(problem, method=method, phases=phases, callback=callback, p0=p0, target_J=target_J, observers=observers,
+                 constraints=constraints)
 
 
 __all__ = [
@@ -166,6 +174,7 @@ __all__ = [
     "AbstractObserver",
     "AbstractPhase",
     "Adam",
+    "AugmentedLagrangian",
     "Backsolve",
     "Bounded",
     "CompositeAdaptive",
@@ -182,10 +191,13 @@ __all__ = [
     "Interpolating",
     "L2Regulariser",
     "Linear",
+    "Margins",
     "Normalised",
     "OpenLoop",
+    "OperatingPoints",
     "ParameterError",
     "PlantParameters",
+    "Poles",
     "Problem",
     "ProblemError",
     "Quadrature",

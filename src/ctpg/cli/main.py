@@ -503,7 +503,11 @@ def main(argv: list[str] | None = None) -> int:
         if hasattr(args, "coordinator") and distributed.initialize(distributed.from_args(args)):  # before any JAX computation
             distributed.route_output()
             who = f"{args.command} (process {distributed.process_index()} of {distributed.process_count()})"
-        return int(args.func(args) or 0)
+        rc = int(args.func(args) or 0)
+        if interrupts.pending() and rc == 0:  # the interrupt came as the command finished, and was swallowed
+            print(f"ctpg {who}: interrupted (after its work was done and saved)", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        return rc
     except (AnalysisError, ConfigError, ParameterError, PolicyError, ProblemError, RunError, RunLockedError, ValidationError,
             ValueError) as exc:
         print(f"ctpg {who}: error: {_one_line(str(exc))}", file=sys.stderr)

@@ -36,6 +36,7 @@ from jax.flatten_util import ravel_pytree
 
 from ctpg.model._validation import invalid, require
 from ctpg.model.precision import problem_dtype
+from ctpg.model.requirements import AbstractRequirement, requirement_names
 from ctpg.model.scenarios import Scenarios
 from ctpg.model.signals import SignalNames
 
@@ -311,6 +312,10 @@ class Problem:
         ``jnp.float64`` or ``jnp.float32``; the policy's arrays are cast to it. Default: the
         policy's, but never float32 merely because JAX's x64 mode is off
         (:func:`ctpg.model.precision.problem_dtype` raises and says how to choose).
+    requirements:
+        :class:`ctpg.model.requirements.Margins` and :class:`~ctpg.model.requirements.Poles` at
+        frozen operating points, tuned as constraints (``hard``) or penalties
+        (:mod:`ctpg.optimise.constrained`).
     """
 
     plant: Any
@@ -326,6 +331,7 @@ class Problem:
     failure_gradient: str = "zero"
     names: SignalNames | None = None
     dtype: Any = None
+    requirements: tuple[Any, ...] = ()
 
     def __post_init__(self) -> None:
         leaves = [a for a in jax.tree_util.tree_leaves(eqx.filter(self.policy, eqx.is_inexact_array))]
@@ -346,6 +352,7 @@ class Problem:
         uniform = theta[0] if theta.size and np.all(theta == theta[:1]) else None
         object.__setattr__(self, "_uniform_theta", uniform)
         self._check()
+        self._check_requirements()
 
     # ------------------------------------------------------------------ sizes
     @property
@@ -442,6 +449,26 @@ class Problem:
         return dataclasses.replace(self, **changes)
 
     # ------------------------------------------------------------------ checks
+    def _check_requirements(self) -> None:
+        reqs = tuple(self.requirements)
+        object.__setattr__(self, "requirements", reqs)
+        for i, req in enumerate(reqs):
+            if not isinstance(req, AbstractRequirement):
+                raise ProblemError(f"requirements[{i}]: {type(req).__name__} is not a ctpg requirement (ctpg.Margins, ctpg.Poles)")
+            pts = req.at
+            n_r = self.scenarios.r.shape[1]
+            require(pts.s.shape[1] == self.n_s, ProblemError, f"requirements[{i}].at", "s",
+                    f"needs n_x + n_xc = {self.n_s} entries per point ([x; x_c])", pts.s.shape)
+            require(pts.r.shape[1] == n_r, ProblemError, f"requirements[{i}].at", "r", f"needs {n_r} reference entries per point",
+                    pts.r.shape)
+            if pts.theta is not None:
+                require(pts.theta.shape[1:] == (self.n_theta,), ProblemError, f"requirements[{i}].at", "theta",
+                        f"needs the plant's {self.n_theta} parameters per point", pts.theta.shape)
+            channel = getattr(req, "channel", 0)
+            require(channel < int(self.plant.n_u), ProblemError, f"requirements[{i}]", "channel",
+                    f"must be a plant input index below n_u = {int(self.plant.n_u)}", channel)
+        object.__setattr__(self, "requirement_names", requirement_names(reqs))
+
     def _check(self) -> None:
         t0, t1 = (float(v) for v in self.t_span)
         if not (np.isfinite(t0) and np.isfinite(t1) and t1 > t0):

@@ -8,6 +8,7 @@ files are callbacks (:class:`ctpg.runs.recorder.RunRecorder`).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -36,6 +37,25 @@ def ensemble_evaluator(ensemble: Ensemble) -> Callable[[np.ndarray], Evaluation]
     return evaluate
 
 
+def _next_round(evaluate: Any, state: TrainState, phases: Sequence[AbstractPhase], drv: Driver) -> bool:
+    """After the phases end with hard requirements: update the multipliers
+    (:meth:`ctpg.optimise.constrained.RequirementsEvaluator.update`) and, unless they are met and
+    settled or the rounds are spent, run the last phase again from the current point (True)."""
+    if not getattr(evaluate, "has_hard", False):
+        return False
+    m = state.multipliers
+    if m.round >= evaluate.settings.rounds:
+        return False
+    new, done = evaluate.update(state.p, m)
+    state.multipliers = evaluate.multipliers = new
+    if done:
+        return False
+    state.done, state.capped = False, None
+    state.phase_index, state.phase_iteration, state.phase_state = len(phases) - 1, 0, None
+    state.ev = drv.evaluate(state.p)  # the merit under the new multipliers: the phase starts from it
+    return True
+
+
 def minimise(
     evaluate: Callable[[np.ndarray], Evaluation],
     p0: np.ndarray | None,
@@ -61,6 +81,12 @@ def minimise(
     A finished ``state`` whose last phase ended at its iteration cap continues that phase
     when ``phases`` gives it more iterations (the history is then the one an uninterrupted
     run with the larger cap would have had).
+
+    An ``evaluate`` with hard requirements (:class:`ctpg.optimise.constrained.RequirementsEvaluator`)
+    runs the augmented Lagrangian's rounds: after the phases end, the multipliers are updated and
+    the last phase runs again, until the requirements hold (:mod:`ctpg.optimise.constrained`). The
+    best iterate is the one with the fewest failed scenarios, then met requirements, then the
+    lowest cost; ``J_final`` and ``J_best`` are costs, without penalty terms.
     """
     for ph in phases:
         if not isinstance(ph, AbstractPhase):
@@ -80,6 +106,10 @@ def minimise(
         state.stops.pop()  # its iteration cap
     if target_J is not None and not np.isfinite(target_J):
         raise ValueError(f"target_J: must be a finite number or None, got {target_J!r}")
+    if getattr(evaluate, "has_hard", False):  # hard requirements: the augmented Lagrangian's rounds
+        if state.multipliers is None:
+            state.multipliers = evaluate.initial(state.p)
+        evaluate.multipliers = state.multipliers
     drv = Driver(evaluate, state, callback, target_J)
     interrupted = False
     start_iteration = state.iteration
@@ -92,25 +122,29 @@ def minimise(
         if state.iteration == 1 and not state.done and n_all and state.ev.n_failed >= n_all:
             state.stops.append(("init", StopReason.ALL_FAILED))  # every gradient is zero: no phase can move
             state.done = True
-        while not stopped and not state.done:
-            if state.phase_index >= len(phases):
-                state.done = True
+        while True:
+            while not stopped and not state.done:
+                if state.phase_index >= len(phases):
+                    state.done = True
+                    break
+                ph = phases[state.phase_index]
+                reason = ph.run(drv)
+                if not isinstance(reason, StopReason):
+                    raise TypeError(f"the phase {ph.name!r} returned {reason!r}, not a ctpg.optimise.records.StopReason")
+                if reason is StopReason.STOPPED_BY_CALLBACK and drv.reached:
+                    state.stops.append((ph.name, StopReason.TARGET_REACHED))
+                    state.done, state.capped = True, None
+                    break
+                if reason is StopReason.STOPPED_BY_CALLBACK:
+                    stopped = True
+                    break  # stays inside this phase: a resume continues it
+                state.stops.append((ph.name, reason))
+                capped = reason is StopReason.ITERATION_CAP
+                state.capped = (state.phase_index, state.phase_iteration, state.phase_state) if capped else None
+                state.phase_index += 1
+                state.phase_iteration, state.phase_state = 0, None
+            if stopped or not state.done or drv.reached or not _next_round(evaluate, state, phases, drv):
                 break
-            ph = phases[state.phase_index]
-            reason = ph.run(drv)
-            if not isinstance(reason, StopReason):
-                raise TypeError(f"the phase {ph.name!r} returned {reason!r}, not a ctpg.optimise.records.StopReason")
-            if reason is StopReason.STOPPED_BY_CALLBACK and drv.reached:
-                state.stops.append((ph.name, StopReason.TARGET_REACHED))
-                state.done, state.capped = True, None
-                break
-            if reason is StopReason.STOPPED_BY_CALLBACK:
-                break  # stays inside this phase: a resume continues it
-            state.stops.append((ph.name, reason))
-            capped = reason is StopReason.ITERATION_CAP
-            state.capped = (state.phase_index, state.phase_iteration, state.phase_state) if capped else None
-            state.phase_index += 1
-            state.phase_iteration, state.phase_state = 0, None
     except KeyboardInterrupt:
         interrupted = True
         # the evaluations of the iteration in flight are not committed: a resume makes them again
@@ -119,7 +153,7 @@ def minimise(
     return TrainResult(
         p_final=state.p,
         p_best=best_p,
-        J_final=state.ev.J if state.ev is not None else float("nan"),
+        J_final=float(state.ev.extra.get("cost", state.ev.J)) if state.ev is not None else float("nan"),
         J_best=state.best_J,
         history=list(state.history),
         stops=list(state.stops),

@@ -36,10 +36,16 @@ class Evaluation:
     bwd_steps: int = 0
     #: True when ``J`` and ``grad`` are the mean over a minibatch of scenarios, not the whole ensemble.
     batch: bool = False
+    #: What the history records beside ``J`` (with requirements: ``cost``, the ensemble cost alone, and
+    #: per requirement ``<name>_worst`` and ``<name>_violations``; :mod:`ctpg.optimise.constrained`).
+    extra: dict[str, float] = dataclasses.field(default_factory=dict)
 
     @property
     def grad_norm(self) -> float:
         return float(np.linalg.norm(self.grad))
+
+    def __setstate__(self, state: dict[str, Any]) -> None:  # a checkpoint of an older ctpg has no extra
+        object.__setattr__(self, "__dict__", {"extra": {}, **state})
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,6 +65,11 @@ class Record:
     #: Cost-and-gradient evaluations since the run started, this iteration's (``evals``,
     #: line-search trials and backtracks included) counted in.
     evaluations: int = 0
+    #: The evaluation's :attr:`Evaluation.extra` (history columns after the fixed ones).
+    extra: dict[str, float] = dataclasses.field(default_factory=dict)
+
+    def __setstate__(self, state: dict[str, Any]) -> None:  # a checkpoint of an older ctpg has no extra
+        object.__setattr__(self, "__dict__", {"extra": {}, **state})
 
 
 @dataclasses.dataclass
@@ -86,6 +97,10 @@ class TrainState:
     phase_names: tuple[str, ...] | None = None
     #: Cost-and-gradient evaluations so far (all phases, trials included).
     evaluations: int = 0
+    #: The augmented-Lagrangian state with hard requirements (:class:`ctpg.optimise.constrained.Multipliers`).
+    multipliers: Any = None
+    #: ``(failed scenarios, requirements violated, cost)`` of the best iterate (the order it is chosen by).
+    best_rank: tuple[int, bool, float] | None = None
 
 
 @dataclasses.dataclass
@@ -170,13 +185,16 @@ class Driver:
             fwd_steps=ev.fwd_steps,
             bwd_steps=ev.bwd_steps,
             evaluations=st.evaluations,
+            extra=dict(ev.extra),
         )
         self._t_iter, self.evals = now, 0
         st.history.append(rec)
         st.iteration += 1
-        if not ev.batch and (ev.n_failed, ev.J) < (st.best_failed, st.best_J):
-            st.best_p, st.best_J, st.best_failed = st.p.copy(), ev.J, ev.n_failed
+        rank = (ev.n_failed, float(ev.extra.get("infeasible", 0.0)) > 0, float(ev.extra.get("cost", ev.J)))
+        best = st.best_rank if st.best_rank is not None else (st.best_failed, False, st.best_J)
+        if not ev.batch and rank < best:  # fewest failures, then met requirements, then the lowest cost
+            st.best_p, st.best_J, st.best_failed, st.best_rank = st.p.copy(), rank[2], ev.n_failed, rank
         stop = bool(self.callback(rec, st)) if self.callback is not None else False
-        if self.target_J is not None and not ev.batch and ev.n_failed == 0 and ev.J <= self.target_J:
+        if self.target_J is not None and not ev.batch and ev.n_failed == 0 and not rank[1] and rank[2] <= self.target_J:
             self.reached = True
         return stop or self.reached

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from ctpg.model.problem import Problem
+from ctpg.optimise.constrained import AugmentedLagrangian, RequirementsEvaluator
 from ctpg.optimise.driver import ensemble_evaluator, minimise
 from ctpg.optimise.phases import BFGS, AbstractPhase, Adam
 from ctpg.optimise.records import Record, TrainResult, TrainState
@@ -63,6 +64,7 @@ def tune(
     p0: Any = None,
     target_J: float | None = None,
     observers: Sequence[AbstractObserver] = (),
+    constraints: AugmentedLagrangian | None = None,
 ) -> TrainResult:
     """Tune the policy of ``problem`` (paper, Algorithm 2).
 
@@ -76,6 +78,8 @@ def tune(
         p0: starting parameters (default ``problem.p0``, the policy's own).
         target_J: stop at the first iterate with ``J <= target_J`` and no failed scenario.
         observers: told of the run's progress (:class:`AbstractObserver`).
+        constraints: how the problem's hard requirements are enforced (default
+            :class:`ctpg.optimise.constrained.AugmentedLagrangian()`); soft ones are penalties.
 
     Returns:
         :class:`ctpg.optimise.records.TrainResult` (``interrupted`` after Ctrl-C).
@@ -99,7 +103,10 @@ def tune(
         compile_s = ensemble.compile()
         for ob in observers:
             ob.compiled(compile_s)
-        result = minimise(ensemble_evaluator(ensemble), start, phases, callback=on_iterate, state=state, target_J=target_J)
+        evaluate = ensemble_evaluator(ensemble)
+        if problem.requirements:
+            evaluate = RequirementsEvaluator(evaluate, problem, constraints)
+        result = minimise(evaluate, start, phases, callback=on_iterate, state=state, target_J=target_J)
         for ob in reversed(observers):  # unwound in reverse, as nested context managers are
             ob.end(result, compile_s)
     finally:

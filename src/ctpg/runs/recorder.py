@@ -370,6 +370,7 @@ def tune_in(
     target_J: float | None = None,
     sources: Sequence[str | Path] = (),
     accept_changes: bool = False,
+    constraints: Any = None,
 ) -> TrainResult:
     """``ctpg.tune`` with a run directory (the arguments are :func:`ctpg.tune`'s).
 
@@ -414,7 +415,7 @@ def tune_in(
                                          accept_changes=accept_changes))
         observers.append(ConsoleProgress(log, enabled=progress))
         return tune(problem, method=method, phases=phases, callback=callback, state=state, p0=p0, target_J=target_J,
-                    observers=observers)
+                    observers=observers, constraints=constraints)
 
 
 @dataclasses.dataclass

@@ -45,7 +45,7 @@ from ctpg.optimise.records import Record, StopReason, TrainState
 from ctpg.reporting.files import atomic_write_bytes, write_json
 
 PACKAGES = ("ctpg", "jax", "jaxlib", "diffrax", "equinox", "optax", "optimistix", "numpy", "scipy", "matplotlib", "tqdm")
-HISTORY_FIELDS = [f.name for f in dataclasses.fields(Record)]
+HISTORY_FIELDS = [f.name for f in dataclasses.fields(Record) if f.name != "extra"]
 
 
 def git_revision() -> dict[str, Any]:
@@ -265,13 +265,16 @@ def _alive(pid: int) -> bool:
 
 
 def history_csv(history: Sequence[Record]) -> str:
+    """The history as CSV: the fixed columns, then the records' ``extra`` ones (requirements), if any."""
+    extra = list(dict.fromkeys(k for rec in history for k in rec.extra))
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=HISTORY_FIELDS, lineterminator="\n")
+    w = csv.DictWriter(buf, fieldnames=HISTORY_FIELDS + extra, lineterminator="\n")
     w.writeheader()
     for rec in history:
-        row = dataclasses.asdict(rec)
+        row = {k: v for k, v in dataclasses.asdict(rec).items() if k != "extra"}
         row["J"] = repr(float(row["J"]))  # full precision: resumed runs compare exactly
         row["grad_norm"] = repr(float(row["grad_norm"]))
+        row.update({k: repr(float(v)) for k, v in rec.extra.items()})
         w.writerow(row)
     return buf.getvalue()
 
@@ -281,7 +284,8 @@ def read_history(path: Path) -> list[Record]:
         rows = list(csv.DictReader(fh))
     types = {f.name: f.type for f in dataclasses.fields(Record)}
     conv = {"int": int, "float": float, "str": str}
-    return [Record(**{k: conv[str(types[k])](v) for k, v in row.items()}) for row in rows]
+    return [Record(**{k: conv[str(types[k])](v) for k, v in row.items() if k in types and k != "extra"},
+                   extra={k: float(v) for k, v in row.items() if k not in types and v not in ("", None)}) for row in rows]
 
 
 def save_params(run_dir: Path, final: np.ndarray, best: np.ndarray, layout: list[Any]) -> None:

@@ -139,6 +139,7 @@ def analyse(problem: Any, p: Any, points: OperatingPoints, *, gains: Gains = Gai
     closed-loop pole summary (:func:`pole_summary`, and the poles) and the :func:`margins` of the loop
     broken at the plant input ``points.channel``; a point whose trim did not converge keeps its
     coordinates and residual, with ``K``, margins and poles empty."""
+    points = points.with_theta(problem.parameters.nominal)
     ok = np.asarray(points.converged, bool) & np.all(np.isfinite(points.s), axis=1)
     good = np.nonzero(ok)[0]
     lins = dict(zip(good, linearise_many(problem, p, points.t[good], points.s[good], points.r[good], points.theta[good],

@@ -11,7 +11,6 @@ Reference: P. Kidger, optimistix (Newton root finding in JAX).
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -20,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ctpg.model._validation import require
-from ctpg.solve.linearise import AnalysisError
+from ctpg.model.points import AnalysisError, OperatingPoints
 
 Array = jax.Array
 
@@ -50,52 +49,6 @@ def newton(residual: Any, z0: Array, rtol: float = 1e-10, atol: float = 1e-10, m
     sol = optx.root_find(residual, optx.Newton(rtol=rtol, atol=atol), z0, max_steps=max_steps, throw=False)
     res = jnp.max(jnp.abs(residual(sol.value, None)))
     return sol.value, res, (sol.result == optx.RESULTS.successful) & jnp.isfinite(res), sol.stats["num_steps"]
-
-
-@dataclasses.dataclass(frozen=True)
-class OperatingPoints:
-    """A set of ``N`` operating points a problem provides for :func:`analyse`.
-
-    ``t`` (N,), ``s`` (N, n_s), ``r`` (N, n_r), ``theta`` (N, n_theta): the points;
-    ``coords``: named grid coordinates of each point for tables and maps (e.g. altitude,
-    Mach, angle of attack), each an (N,) array; ``axes``: the grid's axes by the same names
-    (for maps: ``map_axes = (x, y, panel)`` names three of them); ``residual`` (N,): how far each
-    point is from the equilibrium asked for (trim residual; NaN where trim failed), ``converged``
-    (N,) bools; ``hold``: states held frozen in the linearisation; ``channel``: the plant input at
-    which the loop is broken; ``inputs_to_coords``: maps the policy's inputs (M, n_inputs) to the
-    coordinates of ``map_axes`` (to draw where the training simulations went); ``units``: of each
-    coordinate; ``note``: how the points were made (one paragraph for the report).
-    """
-
-    t: np.ndarray
-    s: np.ndarray
-    r: np.ndarray
-    theta: np.ndarray
-    coords: dict[str, np.ndarray]
-    axes: dict[str, np.ndarray]
-    residual: np.ndarray
-    converged: np.ndarray
-    hold: tuple[str, ...] = ()
-    channel: int = 0
-    map_axes: tuple[str, str, str] | None = None
-    inputs_to_coords: Any = None
-    units: dict[str, str] = dataclasses.field(default_factory=dict)
-    note: str = ""
-
-    def __post_init__(self) -> None:
-        n = len(self.t)
-        require(n > 0, AnalysisError, "OperatingPoints", "t", "needs at least one point", n)
-        for key in ("s", "r", "theta", "residual", "converged"):
-            require(len(getattr(self, key)) == n, AnalysisError, "OperatingPoints", key, f"needs {n} rows (one per point)",
-                    len(getattr(self, key)))
-        for key, v in self.coords.items():
-            require(len(v) == n, AnalysisError, "OperatingPoints", f"coords[{key!r}]", f"needs {n} entries", len(v))
-        if self.map_axes is not None:
-            missing = [a for a in self.map_axes if a not in self.coords or a not in self.axes]
-            require(not missing, AnalysisError, "OperatingPoints", "map_axes", "must name coordinates with axes", missing)
-
-    def __len__(self) -> int:
-        return len(self.t)
 
 
 def operating_points(system: Any, problem: Any, p: Any, grid: Mapping[str, Sequence[float]] | None = None) -> OperatingPoints:

@@ -39,6 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ctpg.model._validation import invalid, require
+from ctpg.model.points import AnalysisError
 from ctpg.solve.compiled import compiled
 
 Array = jax.Array
@@ -64,10 +65,6 @@ class View(enum.Enum):
     LOOP_AT_INPUT = "loop_at_input"
     #: broken at a plant output
     LOOP_AT_OUTPUT = "loop_at_output"
-
-
-class AnalysisError(ValueError):
-    """Bad input to the analysis (a point of the wrong size, an unknown channel, no operating points)."""
 
 
 def _jacobians(problem: Any, policy: Any, scheduled: bool, t: Array, s: Array, r: Array, theta: Array) -> dict[str, Array]:

@@ -1,0 +1,146 @@
+"""Requirements in the tuning: soft ones as penalties, hard ones by an augmented Lagrangian.
+
+With requirements (:mod:`ctpg.model.requirements`) the function the phases minimise is the merit
+
+    M(p) = J(p) + sum_soft w sum_i max(0, c_i(p))^2
+                + sum_hard sum_i (max(0, lambda_i + mu (c_i(p) + delta))^2 - lambda_i^2) / (2 mu)
+
+``J`` the paper's cost (eq. (8)), ``c_i <= 0`` the requirements' constraint values at their points
+(:mod:`ctpg.solve.requirements`), ``delta`` the feasibility tolerance (the merit aims that far
+inside, so a run converged to the tolerance ends with every ``c_i <= 0``). The hard part is the Powell-Hestenes-Rockafellar augmented
+Lagrangian for inequality constraints: a constraint that is inactive (``c_i < 0``) with
+``lambda_i = 0`` adds nothing to the value or the gradient, so it does not move the optimum. After
+the phases end (a *round*), the multipliers are updated, ``lambda_i <- max(0, lambda_i + mu (c_i + delta))``,
+``mu`` grows by ``growth`` when the largest violation did not fall to a quarter of the last round's,
+and the last phase (BFGS) runs again from where it stopped, with fresh curvature and its own
+iteration cap, until the hard requirements hold to ``feasibility`` and the multipliers settle, or
+``rounds`` rounds have run. The multipliers are part of the optimiser state, so a resumed run
+continues the same rounds.
+
+Each round costs one evaluation to start the phase again plus the phase's own; the docs record
+what it costs on the examples (``docs/requirements.md``).
+
+References: J. Nocedal, S. J. Wright, *Numerical Optimization*, 2nd ed., Springer 2006, Sec. 17.4
+(the bound-constrained / inequality augmented Lagrangian and its multiplier update); E. G. Birgin,
+J. M. Martinez, *Practical Augmented Lagrangian Methods for Constrained Optimization*, SIAM 2014
+(the safeguarded update and the penalty increase rule).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from ctpg.model._validation import require
+from ctpg.optimise.records import Evaluation
+
+
+@dataclasses.dataclass(frozen=True)
+class AugmentedLagrangian:
+    """How hard requirements are enforced (module docstring).
+
+    ``rounds``: multiplier updates at most; ``mu``: the first penalty parameter; ``growth``: its
+    increase when a round did not cut the largest violation to a quarter; ``feasibility``: the
+    largest constraint value counted as met; ``multiplier_tol``: the relative change of the
+    multipliers under which they have settled.
+    """
+
+    rounds: int = 10
+    mu: float = 10.0
+    growth: float = 10.0
+    feasibility: float = 1e-6
+    multiplier_tol: float = 1e-3
+
+    def __post_init__(self) -> None:
+        owner = "AugmentedLagrangian"
+        require(isinstance(self.rounds, int) and self.rounds >= 0, ValueError, owner, "rounds", "must be an integer >= 0", self.rounds)
+        for name in ("mu", "feasibility", "multiplier_tol"):
+            v = getattr(self, name)
+            require(isinstance(v, int | float) and math.isfinite(v) and v > 0, ValueError, owner, name, "must be > 0", v)
+        require(self.growth >= 1, ValueError, owner, "growth", "must be >= 1", self.growth)
+
+
+@dataclasses.dataclass
+class Multipliers:
+    """The augmented Lagrangian's state: a multiplier per hard constraint value (one array per hard
+    requirement, shaped as its constraint values), the penalty ``mu``, the rounds done and the last
+    round's largest violation."""
+
+    lam: list[np.ndarray]
+    mu: float
+    round: int = 0
+    violation: float = math.inf
+
+
+class RequirementsEvaluator:
+    """``evaluate(p, subset=None) -> Evaluation`` of the merit (module docstring) from the ensemble's
+    evaluator ``base`` and the problem's requirements. ``Evaluation.extra`` holds ``cost`` (``J``
+    alone), ``infeasible`` (the largest hard violation, 0 when met) and per requirement
+    ``<name>_worst`` and ``<name>_violations``."""
+
+    def __init__(self, base: Callable[..., Evaluation], problem: Any, settings: AugmentedLagrangian | None = None):
+        from ctpg.solve.requirements import evaluate_requirements  # python-control only where requirements are
+
+        self.base, self.problem = base, problem
+        self.settings = AugmentedLagrangian() if settings is None else settings
+        self._values = evaluate_requirements
+        self.n_scenarios = getattr(base, "n_scenarios", None)
+        self.names = list(problem.requirement_names)
+        self.hard = [bool(r.hard) for r in problem.requirements]
+        self.multipliers: Multipliers | None = None
+
+    @property
+    def has_hard(self) -> bool:
+        return any(self.hard)
+
+    def initial(self, p: np.ndarray) -> Multipliers:
+        """Zero multipliers (shaped by the requirements at ``p``) and the first ``mu``."""
+        vals = self._values(self.problem, p)
+        return Multipliers([np.zeros_like(v.c) for v, h in zip(vals, self.hard) if h], float(self.settings.mu))
+
+    def __call__(self, p: np.ndarray, subset: np.ndarray | None = None) -> Evaluation:
+        ev = self.base(p) if subset is None else self.base(p, subset)
+        merit, grad = ev.J, np.array(ev.grad, float)
+        extra: dict[str, float] = {"cost": ev.J}
+        infeasible, k = 0.0, 0
+        m = self.multipliers
+        for name, hard, v in zip(self.names, self.hard, self._values(self.problem, p)):
+            bad = ~np.isfinite(v.c)
+            c = np.where(bad, 1e3, v.c)  # a measure that could not be computed counts as badly violated
+            jac = np.where(bad[..., None], 0.0, v.jac).reshape(c.size, -1)
+            c = c.ravel()
+            if hard:
+                lam = m.lam[k].ravel() if m is not None else np.zeros_like(c)
+                mu = m.mu if m is not None else float(self.settings.mu)
+                shifted = np.maximum(0.0, lam + mu * (c + self.settings.feasibility))  # aims inside: ends with c <= 0
+                merit += float(np.sum(shifted**2 - lam**2)) / (2.0 * mu)
+                grad += jac.T @ shifted
+                infeasible = max(infeasible, float(np.max(np.maximum(c, 0.0))))
+                k += 1
+            else:
+                viol = np.maximum(0.0, c)
+                w = float(self.problem.requirements[self.names.index(name)].weight)
+                merit += w * float(np.sum(viol**2))
+                grad += 2.0 * w * (jac.T @ viol)
+            extra[f"{name}_worst"] = float(np.max(v.c)) if not bad.any() else math.inf
+            extra[f"{name}_violations"] = float(np.sum(np.any(c.reshape(v.c.shape) > 0, axis=-1)))
+        extra["infeasible"] = infeasible
+        return dataclasses.replace(ev, J=merit, grad=grad, extra=extra)
+
+    def update(self, p: np.ndarray, m: Multipliers) -> tuple[Multipliers, bool]:
+        """The next round's multipliers at the round's end point ``p``, and whether the hard
+        requirements hold and the multipliers have settled (no further round needed)."""
+        st = self.settings
+        vals = [v for v, h in zip(self._values(self.problem, p), self.hard) if h]
+        cs = [np.where(np.isfinite(v.c), v.c, 1e3) + st.feasibility for v in vals]  # as the merit takes them
+        violation = max(float(np.max(np.maximum(c, 0.0))) for c in cs)
+        lam = [np.maximum(0.0, lam + m.mu * c) for lam, c in zip(m.lam, cs)]
+        old, new = np.concatenate([x.ravel() for x in m.lam]), np.concatenate([x.ravel() for x in lam])
+        settled = np.linalg.norm(new - old) <= st.multiplier_tol * (1.0 + np.linalg.norm(new))
+        done = violation <= st.feasibility and settled  # so every c <= 0: met, not merely nearly
+        mu = m.mu * st.growth if violation > 0.25 * m.violation and violation > st.feasibility else m.mu
+        return Multipliers(lam, mu, m.round + 1, violation), bool(done)
