@@ -108,6 +108,11 @@ def test_bounds_vary_over_the_points():
     by_array = ctpg.Margins(np.array([6.0, 8.0]), 30.0, at=pts)
     np.testing.assert_array_equal(by_fn.alpha_required, [disk_for(6.0, 30.0), disk_for(8.0, 30.0)])
     np.testing.assert_array_equal(by_fn.alpha_required, by_array.alpha_required)
+    pr = lag(2.0, (by_fn, ctpg.Poles(max_real=-0.3, at=pts)))
+    margins, poles = evaluate_requirements(pr, pr.p0)  # two points: one row each, their own bound
+    assert margins.c.shape == (2, 2) and margins.jac.shape == (2, 2, 1) and poles.c.shape == (2, 1)
+    np.testing.assert_array_equal(margins.measures["alpha"][0], margins.measures["alpha"][1])
+    np.testing.assert_allclose(margins.c[:, 1], by_fn.alpha_required - margins.measures["alpha"], rtol=1e-14)
 
 
 # ---------------------------------------------------------------- tuning with them

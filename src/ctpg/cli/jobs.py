@@ -139,7 +139,9 @@ def train(
                 interrupts.check()  # an interrupt Python swallowed (in a destructor, say) stops the run here
                 return stop_after is not None and st.iteration >= stop_after
 
-            result = tune_in(built.problem, out, method=built.method, phases=built.phases, callback=stop, resume=resume,
+            init = cfg.training.init_params
+            p0 = None if init is None else rundir.load_params(init, built.problem.n_params)
+            result = tune_in(built.problem, out, method=built.method, phases=built.phases, callback=stop, resume=resume, p0=p0,
                              progress=progress, checkpoint_every=cfg.output.checkpoint_every, figures=figures, log=log,
                              target_J=cfg.training.target_J, sources=cfgmod.factory_files(cfg.experiment.problem),
                              accept_changes=accept_changes,

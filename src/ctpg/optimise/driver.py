@@ -50,8 +50,9 @@ def _next_round(evaluate: Any, state: TrainState, phases: Sequence[AbstractPhase
     state.multipliers = evaluate.multipliers = new
     if done:
         return False
+    last = max((i for i, ph in enumerate(phases) if ph.iterations > 0), default=len(phases) - 1)
     state.done, state.capped = False, None
-    state.phase_index, state.phase_iteration, state.phase_state = len(phases) - 1, 0, None
+    state.phase_index, state.phase_iteration, state.phase_state = last, 0, None  # the last phase that takes steps
     state.ev = drv.evaluate(state.p)  # the merit under the new multipliers: the phase starts from it
     return True
 

@@ -82,6 +82,15 @@ def _figures(analysis: Analysis, out: Path) -> list[Path]:
                 finite = np.where(np.isfinite(Z), Z, np.nan)
                 if np.isfinite(finite).sum() >= 4 and np.nanmin(finite) < ref < np.nanmax(finite):
                     ax.contour(xs, ys, finite, levels=[ref], colors="k", linewidths=1.0, linestyles="--")
+                for rq in case.requirements:  # the requirement's points on this panel: pass (o) or fail (square)
+                    if not all(a in rq.coords for a in (ax_x, ax_y, ax_p)):
+                        continue
+                    on = np.isclose(rq.coords[ax_p], pv)
+                    for ok, mk, colr, what in ((True, "o", "white", "pass"), (False, "s", "magenta", "fail")):
+                        sel = on & (rq.passed == ok)
+                        if sel.any():
+                            ax.scatter(rq.coords[ax_x][sel], rq.coords[ax_y][sel], marker=mk, s=42, facecolors="none",
+                                       edgecolors=colr, linewidths=1.6, label=f"requirement {rq.name}: {what}", zorder=6)
                 hull = envelope.outline(pv, panels) if envelope is not None else None
                 if hull is not None:
                     ax.plot(hull[:, 0], hull[:, 1], color="navy", lw=1.6, label="training envelope")
@@ -170,6 +179,22 @@ def _report(analysis: Analysis, title: str, command: str, figs: Sequence[Path]) 
         tm = case.timing_s
         lines += [f"- time: operating points {tm['operating_points']:.1f} s, linearisation and margins "
                   f"{tm['linearise_and_margins']:.1f} s for {tm['n_points']} points (compilation included)", ""]
+    if any(case.requirements for case in analysis.cases):
+        lines += ["## Requirements", "",
+                  "Each requirement of the problem at its own points (`Problem(requirements=...)`, `[[requirements]]`); "
+                  "a point passes when every constraint holds (a stable frozen loop, and for margins a disk margin `alpha` "
+                  "at least the required one; `disk GM/PM`: what that disk guarantees, as `control.disk_margins`).", ""]
+        for case in analysis.cases:
+            for rq in case.requirements:
+                lines += [f"### {case.name}: {rq.name} ({rq.kind}, {'hard' if rq.hard else 'soft'}): "
+                          f"{int(rq.passed.sum())} of {len(rq.c)} points pass", ""]
+                keys = [k for k in ("alpha", "disk_gm_db", "disk_pm_deg", "abscissa", "min_damping", "max_frequency") if k in rq.measures]
+                head = [*rq.coords, "pass", *keys]
+                lines += ["| " + " | ".join(head) + " |", "| " + " | ".join(["---"] * len(head)) + " |"]
+                for i in range(len(rq.c)):
+                    lines.append("| " + " | ".join([*(_fmt(float(v[i])) for v in rq.coords.values()), "yes" if rq.passed[i] else "**no**",
+                                                    *(_fmt(float(rq.measures[k][i])) for k in keys)]) + " |")
+                lines.append("")
     if figs:
         lines += ["## Figures", ""] + [f"![{p.stem}]({p.name})" for p in figs] + [""]
     lines += ["All points: `margins.csv` (one row per policy and point), `analysis.json`.", ""]

@@ -273,9 +273,16 @@ def learning_curves(
         raise ValueError("learning_curves: no curves given")
     if x not in ("iteration", "evaluations"):
         raise ValueError(f"learning_curves: x must be 'iteration' or 'evaluations', got {x!r}")
-    fig = new_figure((7.5, 4.6))
-    ax = fig.add_subplot(1, 1, 1)
     single = len(curves) == 1
+    first = next(iter(curves.values()))
+    extras = (lambda r: r if isinstance(r, Mapping) else r.extra)
+    req_names = [k[: -len("_violations")] for k in (extras(first[0]) if len(first) else {}) if k.endswith("_violations")]
+    if single and req_names:  # the requirements' violations under the cost
+        fig = new_figure((7.5, 6.2))
+        ax, ax_req = fig.subplots(2, 1, sharex=True, gridspec_kw={"height_ratios": [3, 1.3]})
+    else:
+        fig = new_figure((7.5, 4.6))
+        ax, ax_req = fig.add_subplot(1, 1, 1), None
     extra: list[Any] = []
     any_failed = any_switch = False
     subtitle = ""
@@ -298,6 +305,18 @@ def learning_curves(
         n_fail = int(failed.sum())
         lab = f"{label}  (final J = {J[ok][-1]:.4g})" if ok.any() else f"{label}  (no finite J)"
         ax.plot(it, Jp, color=colour, lw=1.4, label=lab)
+        if ax_req is not None:
+            rows = [extras(records[i]) for i in order]
+            cost = np.array([float(r.get("cost", np.nan)) for r in rows])
+            ax.plot(it, np.where(cost > 0, cost, np.nan), color=colour, lw=1.0, ls="--",
+                    label="cost alone (J without the requirement terms)")
+            for j, name in enumerate(req_names):
+                v = np.array([float(r.get(f"{name}_violations", np.nan)) for r in rows])
+                ax_req.step(it, v, where="post", color=f"C{(j + 1) % 10}", label=name)
+            ax_req.set_ylabel("points violating")
+            ax_req.set_xlabel("iteration" if x == "iteration" else "cost-and-gradient evaluations (line-search trials included)")
+            ax_req.grid(True, alpha=0.4)
+            ax_req.legend(fontsize=8, loc="upper right")
         if failed.any():
             any_failed = True
             ax.plot(it[failed & ok], Jp[failed & ok], "x", color="red", ms=6, mew=1.5, zorder=5)
@@ -325,8 +344,9 @@ def learning_curves(
         ax.axhline(target, color="black", ls=":", lw=1.0)
         extra.append(Line2D([], [], color="black", ls=":", lw=1.0, label=f"target J = {target:.6g}"))
     ax.set_yscale("log")
-    ax.set_xlabel("iteration" if x == "iteration" else "cost-and-gradient evaluations (line-search trials included)")
-    ax.set_ylabel("cost $J$ (log scale)")
+    if ax_req is None:
+        ax.set_xlabel("iteration" if x == "iteration" else "cost-and-gradient evaluations (line-search trials included)")
+    ax.set_ylabel("cost $J$ (log scale)" if ax_req is None else "merit $J$ + requirement terms (log scale)")
     ax.grid(True, which="major", alpha=0.4)
     ax.grid(True, which="minor", alpha=0.15)
     handles, _ = ax.get_legend_handles_labels()

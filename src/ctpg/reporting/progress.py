@@ -36,8 +36,11 @@ class ConsoleProgress(AbstractObserver):
 
     def iterate(self, rec: Record, state: TrainState) -> bool:
         if self._bar is not None:
+            reqs = "".join(f" {k[: -len('_violations')]}:{int(v)}viol" for k, v in rec.extra.items() if k.endswith("_violations"))
+            cost = f" cost={rec.extra['cost']:.6g}" if "cost" in rec.extra else ""
             self._bar.set_postfix_str(
-                f"{rec.phase} J={rec.J:.6g} |g|={rec.grad_norm:.3g} {rec.iter_s:.2f}s/it failed={rec.n_failed}", refresh=False)
+                f"{rec.phase} J={rec.J:.6g}{cost} |g|={rec.grad_norm:.3g} {rec.iter_s:.2f}s/it failed={rec.n_failed}{reqs}",
+                refresh=False)
             self._bar.update(1)
         return False
 

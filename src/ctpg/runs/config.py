@@ -36,6 +36,8 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from ctpg.model._validation import ConfigError, _coerce, _keys, reworded, section_from_dict
 from ctpg.model.system import System
 from ctpg.optimise.phases import BFGS, Adam
@@ -174,9 +176,12 @@ class GradientSection:
 @dataclasses.dataclass(frozen=True)
 class TrainingSection:
     """Stopping rules over all phases: ``target_J`` stops the run at the first iterate with
-    ``J <= target_J`` and no failed scenario (None: run the phases to their ends)."""
+    ``J <= target_J`` and no failed scenario (None: run the phases to their ends).
+    ``init_params``: a parameter file or run directory to start from (e.g. a trained design to
+    tune further under requirements) instead of the policy's initialisation."""
 
     target_J: float | None = None
+    init_params: str | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -194,11 +199,17 @@ class ExperimentConfig:
     bfgs: BFGS = dataclasses.field(default_factory=BFGS)
     training: TrainingSection = TrainingSection()
     output: OutputSection = OutputSection()
+    #: ``[[requirements]]`` tables (:func:`requirement_tables`), built into requirement objects with the problem
+    requirements: tuple[dict[str, Any], ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
+            if f.name == "requirements":
+                if v:
+                    out[f.name] = [dict(t) for t in v]
+                continue
             out[f.name] = dict(v) if isinstance(v, Mapping) else {k: getattr(v, k) for k in _keys(type(v))}
         return out
 
@@ -219,6 +230,8 @@ def from_dict(data: Mapping[str, Any]) -> ExperimentConfig:
                               f"(a problem's own settings go under [problem], e.g. [problem.{sname}])")
         if sname == "problem":
             built[sname] = _coerce("problem", sdata, dict)
+        elif sname == "requirements":
+            built[sname] = requirement_tables(sdata)
         else:
             built[sname] = section_from_dict(hints[sname], sdata, sname)
     cfg = ExperimentConfig(**built)
@@ -238,6 +251,82 @@ def from_dict(data: Mapping[str, Any]) -> ExperimentConfig:
         raise ConfigError(f"training.target_J: must be a finite number, got {target!r}")
     gradient_method(cfg)  # the gradient section's rules live in the method objects
     return cfg
+
+
+#: The keys of a ``[[requirements]]`` table, by kind (``at`` and the common ones for both).
+REQUIREMENT_KEYS = {
+    "margins": ("gm_db", "pm_deg", "skew", "channel", "stability_margin"),
+    "poles": ("max_real", "min_damping", "max_frequency"),
+}
+_COMMON_REQUIREMENT_KEYS = ("kind", "at", "hard", "weight", "name")
+
+
+def requirement_tables(data: Any) -> tuple[dict[str, Any], ...]:
+    """``[[requirements]]`` tables checked for their shape: each a table with ``kind = "margins"`` or
+    ``"poles"``, the kind's keys (numbers; ``hard`` a boolean, ``name`` a string) and ``at``, a table
+    of grid axes for the system's operating points. The values themselves are checked by the
+    requirement objects when the problem is built (:func:`build_problem`)."""
+    if not isinstance(data, list) or not all(isinstance(t, Mapping) for t in data):
+        raise ConfigError("requirements: must be [[requirements]] tables (an array of tables), "
+                          f"got {type(data).__name__}")
+    out = []
+    for i, table in enumerate(data):
+        where = f"requirements[{i}]"
+        kind = table.get("kind")
+        if kind not in REQUIREMENT_KEYS:
+            raise ConfigError(f"{where}.kind: must be one of {', '.join(map(repr, REQUIREMENT_KEYS))}, got {kind!r}")
+        known = (*_COMMON_REQUIREMENT_KEYS, *REQUIREMENT_KEYS[kind])
+        unknown = sorted(set(table) - set(known))
+        if unknown:
+            raise ConfigError(f"unknown config key(s) {', '.join(f'{where}.{k}' for k in unknown)}; a {kind} requirement "
+                              f"takes: {', '.join(known)}")
+        for key, value in table.items():
+            if key in ("hard",):
+                _coerce(f"{where}.{key}", value, bool)
+            elif key in ("name",):
+                _coerce(f"{where}.{key}", value, str)
+            elif key == "channel":
+                _coerce(f"{where}.{key}", value, int)
+            elif key != "kind" and key != "at":
+                _coerce(f"{where}.{key}", value, float)
+        at = table.get("at")
+        if not isinstance(at, Mapping):
+            raise ConfigError(f"{where}.at: must be a table of operating-point grid axes, e.g. "
+                              f"at = {{ alpha_deg = [0.0, 2.0] }}, got {at!r}")
+        out.append({k: (dict(v) if isinstance(v, Mapping) else v) for k, v in table.items()})
+    return tuple(out)
+
+
+def build_requirements(cfg: ExperimentConfig, problem: Any) -> tuple[Any, ...]:
+    """The config's requirement objects, each at the system's operating points on its ``at`` grid,
+    trimmed at the problem's initial parameters (a trim that depends on ``p`` only through
+    controller states the frozen loop does not depend on, as the missile's integrator, needs no
+    re-trim; see ``docs/requirements.md``). Errors name the table and key."""
+    if not cfg.requirements:
+        return ()
+    from ctpg.model.requirements import Margins, Poles, RequirementError
+    from ctpg.signoff.operating_points import operating_points
+
+    system = resolve_system(cfg.experiment.problem)
+    out = []
+    for i, table in enumerate(cfg.requirements):
+        where = f"requirements[{i}]"
+        try:
+            pts = operating_points(system, problem, problem.p0, table["at"])
+        except ValueError as exc:
+            raise ConfigError(f"{where}.at: {exc}") from None
+        bad = np.nonzero(~np.asarray(pts.converged, bool))[0]
+        if bad.size:
+            raise ConfigError(f"{where}.at: the trim did not converge at {bad.size} of {len(pts)} points (e.g. "
+                              + ", ".join(f"{k}={v[bad[0]]:g}" for k, v in pts.coords.items()) + "); choose other points")
+        kw = {k: v for k, v in table.items() if k not in ("kind", "at")}
+        if "channel" not in kw and table["kind"] == "margins":
+            kw["channel"] = int(pts.channel)
+        try:
+            out.append(Margins(at=pts, **kw) if table["kind"] == "margins" else Poles(at=pts, **kw))
+        except (RequirementError, TypeError) as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+    return tuple(out)
 
 
 def _choice(key: str, value: str, choices: tuple[str, ...]) -> None:
@@ -368,6 +457,12 @@ def to_toml(cfg: ExperimentConfig) -> str:
 
     lines: list[str] = []
     for sname, sec in cfg.to_dict().items():
+        if sname == "requirements":
+            for t in sec:
+                lines.append("[[requirements]]")
+                lines += [f"{k} = {fmt(v)}" for k, v in t.items()]
+                lines.append("")
+            continue
         table(sname, sec, lines)
     return "\n".join(lines)
 
@@ -471,12 +566,18 @@ def build_problem(cfg: ExperimentConfig) -> Any:
     try:
         solver = dataclasses.replace(problem.solver, **changes) if changes else problem.solver
         t_span = problem.t_span if so.t_final is None else (problem.t_span[0], so.t_final)
-        return problem.with_(solver=solver, t_span=t_span) if (changes or so.t_final is not None) else problem
+        problem = problem.with_(solver=solver, t_span=t_span) if (changes or so.t_final is not None) else problem
     except ProblemError as exc:
         msg = reworded(exc, "solver", {"solver": "name"})
         if msg is None and "t_span" in str(exc):
             msg = f"solver.t_final: must be > the start time {problem.t_span[0]}, got {so.t_final!r}"
         raise ConfigError(msg or f"solver: {exc}") from None
+    if cfg.requirements:
+        try:
+            problem = problem.with_(requirements=(*problem.requirements, *build_requirements(cfg, problem)))
+        except ProblemError as exc:
+            raise ConfigError(str(exc)) from None
+    return problem
 
 
 def build(cfg: ExperimentConfig, *, method: str | None = None) -> Built:

@@ -82,10 +82,26 @@ def describe_problem(problem: Problem, method: AbstractGradientMethod, phases: S
         "method": {"name": method.name, **{f.name: getattr(method, f.name) for f in dataclasses.fields(method)}},
         "phases": [{"name": ph.name, **dataclasses.asdict(ph)} for ph in phases],
         "names": describe(problem.names),
+        **({"requirements": describe_requirements(problem)} if problem.requirements else {}),
         "plant_fields": _fields(problem.plant),
         "structure_fields": _fields(problem.structure),
         "sources": {str(f): _sha256(f) for f in source_files(problem, sources)},
     }
+
+
+def describe_requirements(problem: Problem) -> list[dict[str, Any]]:
+    """The problem's requirements for ``problem.json``: kind, name, hard or soft, weight, the
+    bounds and the points (their coordinates)."""
+    out = []
+    for name, req in zip(problem.requirement_names, problem.requirements):
+        entry: dict[str, Any] = {"kind": req.kind, "name": name, "hard": req.hard, "weight": req.weight,
+                                 "n_points": len(req.at), "coords": {k: np.asarray(v).tolist() for k, v in req.at.coords.items()}}
+        if req.kind == "margins":
+            entry.update(skew=req.skew, channel=req.channel, alpha_required=np.asarray(req.alpha_required).tolist())
+        else:
+            entry["bounds"] = {k: np.asarray(v).tolist() for k, v in req.bounds.items()}
+        out.append(entry)
+    return out
 
 
 def source_files(problem: Problem, extra: Sequence[str | Path] = ()) -> list[Path]:
@@ -220,7 +236,21 @@ def summarise(result: TrainResult, compile_s: float, method: AbstractGradientMet
         "stop_reasons": stop_texts(result.stops),
         "interrupted": result.interrupted,
         "finished": result.state.done,
+        **_requirement_entries(result, problem),
     }
+
+
+def _requirement_entries(result: TrainResult, problem: Problem) -> dict[str, Any]:
+    """With requirements: per requirement, at the final iterate, its worst constraint value and how
+    many of its points violate it; the augmented Lagrangian's rounds."""
+    if not problem.requirements or not result.history:
+        return {}
+    last = result.history[-1].extra
+    reqs = {name: {"hard": req.hard, "points": len(req.at), "worst": finite_or_none(last.get(f"{name}_worst", float("nan"))),
+                   "violations": int(last.get(f"{name}_violations", 0)), "met": last.get(f"{name}_violations", 1) == 0}
+            for name, req in zip(problem.requirement_names, problem.requirements)}
+    m = result.state.multipliers
+    return {"requirements": reqs, **({"constraint_rounds": m.round} if m is not None else {})}
 
 
 def refuse_existing_run(out: Path) -> None:

@@ -266,9 +266,55 @@ class Case:
 
 
 @dataclasses.dataclass(frozen=True)
+class RequirementCheck:
+    """A requirement of the case's problem checked at its own points (:mod:`ctpg.solve.requirements`):
+    ``passed`` per point (every constraint value ``<= 0``), the constraint values ``c`` (N, n_c), and
+    the measures (``alpha`` the disk margin, with ``gm_db``/``pm_deg`` it guarantees; ``abscissa``)."""
+
+    name: str
+    kind: str
+    hard: bool
+    coords: dict[str, np.ndarray]
+    c: np.ndarray
+    measures: dict[str, np.ndarray]
+
+    @property
+    def passed(self) -> np.ndarray:
+        return np.all(self.c <= 0, axis=1)
+
+    def to_json(self) -> dict[str, Any]:
+        pts = []
+        for i in range(len(self.c)):
+            pts.append({**{k: float(v[i]) for k, v in self.coords.items()}, "pass": bool(self.passed[i]),
+                        "c": [finite_or_none(float(x)) for x in self.c[i]],
+                        **{k: finite_or_none(float(v[i])) for k, v in self.measures.items()}})
+        return {"kind": self.kind, "hard": self.hard, "passed": int(self.passed.sum()), "points": pts}
+
+
+def check_requirements(problem: Any, p: Any) -> list[RequirementCheck]:
+    """Every requirement of ``problem`` at parameters ``p``, point by point."""
+    if not getattr(problem, "requirements", ()):
+        return []
+    from ctpg.model.requirements import disk_gain_phase
+    from ctpg.solve.requirements import evaluate_requirements
+
+    out = []
+    for req, v in zip(problem.requirements, evaluate_requirements(problem, p)):
+        measures = {k: np.asarray(m, float) for k, m in v.measures.items() if k != "w_peak"}
+        if req.kind == "margins":
+            gp = [disk_gain_phase(a, req.skew) for a in measures["alpha"]]
+            measures["disk_gm_db"] = np.array([20 * np.log10(g) if np.isfinite(g) else np.inf for _, g, _ in gp])
+            measures["disk_pm_deg"] = np.array([pm for _, _, pm in gp])
+        out.append(RequirementCheck(v.name, req.kind, req.hard, {k: np.asarray(x, float) for k, x in req.at.coords.items()},
+                                    v.c, measures))
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
 class CaseAnalysis:
     """One case analysed: its operating points, one row per point (:func:`analyse`), the worst points over
-    all and inside the envelope (:func:`worst`) and the time taken."""
+    all and inside the envelope (:func:`worst`), the time taken, and its problem's requirements checked
+    (:func:`check_requirements`)."""
 
     name: str
     source: str
@@ -277,10 +323,12 @@ class CaseAnalysis:
     worst: dict[str, Any]
     worst_in_envelope: dict[str, Any]
     timing_s: dict[str, Any]
+    requirements: list[RequirementCheck] = dataclasses.field(default_factory=list)
 
     def to_json(self) -> dict[str, Any]:
         return {"source": self.source, "points": [r.to_json() for r in self.rows], "worst": self.worst,
-                "worst_in_envelope": self.worst_in_envelope, "timing_s": self.timing_s}
+                "worst_in_envelope": self.worst_in_envelope, "timing_s": self.timing_s,
+                **({"requirements": {r.name: r.to_json() for r in self.requirements}} if self.requirements else {})}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -323,7 +371,8 @@ def analyse_cases(cases: Sequence[Case], operating_points: Callable[[Case], Oper
         coords = tuple(pts.coords)
         done.append(CaseAnalysis(case.name, case.source, pts, rows, worst(rows, coords),
                                  worst([r for r in rows if r.in_envelope], coords),
-                                 {"operating_points": t1 - t0, "linearise_and_margins": t2 - t1, "n_points": len(rows)}))
+                                 {"operating_points": t1 - t0, "linearise_and_margins": t2 - t1, "n_points": len(rows)},
+                                 check_requirements(case.problem, case.p)))
         if on_case is not None:
             on_case(done[-1])
     return Analysis(done, envelope)

@@ -16,7 +16,10 @@ The disk margin of skew ``sigma`` is ``alpha = 1 / max_w |S_k(jw) + (sigma - 1) 
 2020; ``control.disk_margins``). The peak is found on a logarithmic frequency grid and refined by a
 golden-section search in ``log w`` around the grid's best point; its gradient is that of
 ``|F(jw*)|`` at the refined peak frequency ``w*`` (held constant: the envelope theorem, as the peak
-is a maximum over ``w``). Eigenvalue derivatives come from ``jax.numpy.linalg.eigvals``.
+is a maximum over ``w``). The eigenvalues are taken on the host (SciPy) from ``A_cl`` and its
+derivative in ``p`` (JAX, forward mode), with the derivative of a simple eigenvalue from its left
+and right eigenvectors (:func:`_poles`); a maximum over eigenvalues is differentiated at the
+eigenvalue that attains it (a subgradient where two tie).
 
 Constraint values (``<= 0`` holds), per point: :class:`ctpg.model.requirements.Margins`:
 ``max Re(poles) + stability_margin`` and ``alpha_required - alpha``;
@@ -56,58 +59,83 @@ def closed_loop(problem: Any, policy: Any, t: Any, s: Any, r: Any, theta: Any, k
     return Acl, b, c
 
 
-def _response(Acl: Any, b: Any, c: Any, offset: float, w: Any) -> Any:
-    """``|c^T (jw I - A_cl)^{-1} b + 1 + offset|`` at one frequency."""
-    n = Acl.shape[0]
-    if n == 0:
-        return jnp.abs(1.0 + offset) * jnp.ones_like(w)
-    M = 1j * w * jnp.eye(n) - Acl
-    return jnp.abs(c @ jnp.linalg.solve(M, b.astype(M.dtype)) + 1.0 + offset)
+def _responses(A: np.ndarray, b: np.ndarray, c: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``x(w) = (jw I - A)^{-1} b`` and ``S(jw) = c^T x + 1`` at the frequencies ``w`` (host LAPACK)."""
+    n = A.shape[0]
+    M = 1j * w[:, None, None] * np.eye(n)[None] - A[None]
+    x = np.linalg.solve(M, np.broadcast_to(b.astype(complex), (len(w), n))[..., None])[..., 0]
+    return x, x @ c + 1.0
 
 
-def peak(Acl: Any, b: Any, c: Any, offset: float) -> tuple[Any, Any]:
+def peak(A: np.ndarray, b: np.ndarray, c: np.ndarray, offset: float) -> tuple[float, float]:
     """``(max_w |S(jw) + offset|, w*)``: the grid's best point refined by golden-section search in ``log w``."""
-    grid = jnp.asarray(OMEGA, Acl.dtype)
-    vals = jax.vmap(lambda w: _response(Acl, b, c, offset, w))(jax.lax.stop_gradient(grid))
-    vals = jax.lax.stop_gradient(vals)
-    i = jnp.argmax(vals)
-    lw = jnp.log(grid)
-    lo, hi = lw[jnp.maximum(i - 1, 0)], lw[jnp.minimum(i + 1, len(OMEGA) - 1)]
-    f = lambda x: jax.lax.stop_gradient(_response(Acl, b, c, offset, jnp.exp(x)))
+    if A.shape[0] == 0:
+        return abs(1.0 + offset), 0.0
+    f = lambda lw: float(np.abs(_responses(A, b, c, np.exp(np.atleast_1d(lw)))[1][0] + offset))
+    vals = np.abs(_responses(A, b, c, OMEGA)[1] + offset)
+    i = int(np.argmax(vals))
+    lo, hi = np.log(OMEGA[max(i - 1, 0)]), np.log(OMEGA[min(i + 1, len(OMEGA) - 1)])
     g = (np.sqrt(5.0) - 1.0) / 2.0
-
-    def step(_: int, ab: tuple[Any, Any]) -> tuple[Any, Any]:
-        a, z = ab
-        x1, x2 = z - g * (z - a), a + g * (z - a)
-        return jax.lax.cond(f(x1) >= f(x2), lambda: (a, x2), lambda: (x1, z))
-
-    a, z = jax.lax.fori_loop(0, REFINE_STEPS, step, (lo, hi))
-    w_ref = jnp.exp(0.5 * (a + z))
-    w_star = jax.lax.stop_gradient(jnp.where(_response(Acl, b, c, offset, w_ref) >= vals[i], w_ref, grid[i]))
-    return _response(Acl, b, c, offset, w_star), w_star
+    for _ in range(REFINE_STEPS):
+        x1, x2 = hi - g * (hi - lo), lo + g * (hi - lo)
+        lo, hi = (lo, x2) if f(x1) >= f(x2) else (x1, hi)
+    lw = 0.5 * (lo + hi)
+    return (f(lw), float(np.exp(lw))) if f(lw) >= vals[i] else (float(vals[i]), float(OMEGA[i]))
 
 
-def _point_values(req: AbstractRequirement, problem: Any, policy: Any, kx: np.ndarray, kc: np.ndarray,
-                  t: Any, s: Any, r: Any, theta: Any, bounds: dict[str, Any]) -> dict[str, Any]:
-    channel = getattr(req, "channel", 0)
-    Acl, b, c = closed_loop(problem, policy, t, s, r, theta, kx, kc, channel)
-    lam = jnp.linalg.eigvals(Acl) if Acl.shape[0] else jnp.zeros((1,), jnp.complex128)
-    abscissa = jnp.max(jnp.real(lam))
-    out: dict[str, Any] = {"abscissa": abscissa}
-    if isinstance(req, Margins):
-        height, w_star = peak(Acl, b, c, (float(req.skew) - 1.0) / 2.0)
-        alpha = 1.0 / height
-        out.update(alpha=alpha, w_peak=w_star,
-                   c=jnp.stack([abscissa + float(req.stability_margin), bounds["alpha_required"] - alpha]))
-    else:
-        mag = jnp.abs(lam)
-        zeta = -jnp.real(lam) / jnp.maximum(mag, 1e-12)
-        cons = {"max_real": lambda: abscissa - bounds["max_real"],
-                "min_damping": lambda: bounds["min_damping"] - jnp.min(zeta),
-                "max_frequency": lambda: jnp.max(mag) - bounds["max_frequency"]}
-        out.update(min_damping=jnp.min(zeta), max_frequency=jnp.max(mag),
-                   c=jnp.stack([cons[k]() for k in req.constraint_names()]))
-    return out
+def _disk(A: np.ndarray, b: np.ndarray, c: np.ndarray, dA: np.ndarray, db: np.ndarray, dc: np.ndarray,
+          offset: float) -> tuple[float, np.ndarray, float]:
+    """The disk margin ``alpha = 1 / |F(jw*)|``, ``F = S + offset``, its gradient at the peak frequency
+    (``dF = dc^T x + y^T (dA x + db)``, ``y^T = c^T (jw I - A)^{-1}``) and ``w*``."""
+    n_p = dA.shape[-1]
+    if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b)) and np.all(np.isfinite(c))):
+        return np.nan, np.full(n_p, np.nan), np.nan
+    height, w = peak(A, b, c, offset)
+    if A.shape[0] == 0:
+        return 1.0 / height, np.zeros(n_p), w
+    M = 1j * w * np.eye(A.shape[0]) - A
+    x = np.linalg.solve(M, b.astype(complex))
+    y = np.linalg.solve(M.T, c.astype(complex))
+    F = c @ x + 1.0 + offset
+    dF = np.einsum("i,ip->p", x, dc) + np.einsum("i,ijp,j->p", y, dA, x) + np.einsum("i,ip->p", y, db)
+    dabs = (np.conj(F) * dF).real / abs(F)
+    return 1.0 / height, -dabs / height**2, w
+
+
+def _point_jax(req: AbstractRequirement, problem: Any, policy: Any, kx: np.ndarray, kc: np.ndarray,
+               t: Any, s: Any, r: Any, theta: Any) -> dict[str, Any]:
+    """What JAX computes at one point: ``A_cl``, ``b``, ``c`` (:func:`closed_loop`). Everything with a
+    LAPACK call (eigenvalues, the frequency response's solves) runs on the host: inside XLA those
+    kernels were seen to hang (docs/run-notes.md)."""
+    Acl, b, c = closed_loop(problem, policy, t, s, r, theta, kx, kc, getattr(req, "channel", 0))
+    return {"A": Acl, "b": b, "c": c}
+
+
+def _poles(A: np.ndarray, dA: np.ndarray) -> dict[str, tuple[float, np.ndarray]]:
+    """Spectral measures of ``A`` (n, n) and their gradients from ``dA`` (n, n, n_p): the largest real
+    part, the smallest damping ratio and the largest modulus, each with the derivative of the
+    eigenvalue that attains it, ``d lambda = w^H dA v / (w^H v)`` (left and right eigenvectors ``w``,
+    ``v``; a simple eigenvalue's derivative). NumPy's LAPACK on the host: inside XLA the
+    eigenvalue kernel was seen to hang (docs/run-notes.md)."""
+    n_p = dA.shape[-1]
+    if A.shape[0] == 0:
+        z = np.zeros(n_p)
+        return {"abscissa": (-np.inf, z), "min_damping": (1.0, z), "max_frequency": (0.0, z)}
+    if not np.all(np.isfinite(A)) or not np.all(np.isfinite(dA)):
+        nan = np.full(n_p, np.nan)
+        return {"abscissa": (np.nan, nan), "min_damping": (np.nan, nan), "max_frequency": (np.nan, nan)}
+    import scipy.linalg
+
+    lam, W, V = scipy.linalg.eig(A, left=True, right=True)
+    dlam = np.einsum("ik,ijp,jk->kp", W.conj(), dA, V) / np.einsum("ik,ik->k", W.conj(), V)[:, None]
+    mag = np.abs(lam)
+    safe = np.maximum(mag, 1e-12)
+    zeta = -lam.real / safe
+    dmag = (lam.conj()[:, None] * dlam).real / safe[:, None]
+    dzeta = -(dlam.real * safe[:, None] - lam.real[:, None] * dmag) / safe[:, None] ** 2
+    i, j, k = int(np.argmax(lam.real)), int(np.argmin(zeta)), int(np.argmax(mag))
+    return {"abscissa": (float(lam.real[i]), dlam.real[i]), "min_damping": (float(zeta[j]), dzeta[j]),
+            "max_frequency": (float(mag[k]), dmag[k])}
 
 
 def _bounds(req: AbstractRequirement) -> dict[str, np.ndarray]:
@@ -140,24 +168,52 @@ class RequirementValues:
 
 
 def _compiled_requirement(problem: Any, index: int) -> Any:
+    """``p -> (values, jacobians)``: per point ``A_cl``, ``b``, ``c`` and their derivatives in ``p``
+    (forward mode)."""
     req = problem.requirements[index]
     pts = req.at.with_theta(problem.parameters.nominal)
     kx, kc = _kept(problem, pts.hold)
     dtype = problem.p0.dtype
     data = tuple(jnp.asarray(a, dtype) for a in (pts.t, pts.s, pts.r, pts.theta))
-    bounds = {k: jnp.asarray(v, dtype) for k, v in _bounds(req).items()}
 
     def values(p: Any) -> dict[str, Any]:
         policy = problem.policy_at(p)
-        per = lambda t, s, r, th, bd: _point_values(req, problem, policy, kx, kc, t, s, r, th, bd)
-        return jax.vmap(per)(*data, bounds)
+        return jax.vmap(lambda t, s, r, th: _point_jax(req, problem, policy, kx, kc, t, s, r, th))(*data)
 
-    def with_jac(p: Any) -> tuple[dict[str, Any], Any]:
-        out = values(p)
-        jac = jax.jacrev(lambda q: values(q)["c"])(p)
-        return out, jac
+    def with_jac(p: Any) -> tuple[dict[str, Any], dict[str, Any]]:
+        return values(p), jax.jacfwd(values)(p)
 
     return jax.jit(with_jac)
+
+
+def _constraints(req: AbstractRequirement, vals: dict[str, np.ndarray], jac: dict[str, np.ndarray]
+                 ) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """The constraint values (N, n_c), their derivatives (N, n_c, n_p) and the measures, on the host."""
+    bounds = _bounds(req)
+    rows, grads, meas = [], [], {"abscissa": [], "min_damping": [], "max_frequency": []}
+    for i in range(len(vals["A"])):
+        pol = _poles(vals["A"][i], jac["A"][i])
+        for key in ("abscissa", "min_damping", "max_frequency"):
+            meas[key].append(pol[key][0])
+        if isinstance(req, Margins):
+            a, da, w = _disk(vals["A"][i], vals["b"][i], vals["c"][i], jac["A"][i], jac["b"][i], jac["c"][i],
+                             (float(req.skew) - 1.0) / 2.0)
+            meas.setdefault("alpha", []).append(a)
+            meas.setdefault("w_peak", []).append(w)
+            rows.append([pol["abscissa"][0] + float(req.stability_margin), bounds["alpha_required"][i] - a])
+            grads.append([pol["abscissa"][1], -da])
+        else:
+            make = {"max_real": (pol["abscissa"][0] - bounds.get("max_real", np.zeros(len(vals["A"])))[i],
+                                 pol["abscissa"][1]),
+                    "min_damping": (bounds.get("min_damping", np.zeros(len(vals["A"])))[i] - pol["min_damping"][0],
+                                    -pol["min_damping"][1]),
+                    "max_frequency": (pol["max_frequency"][0] - bounds.get("max_frequency", np.zeros(len(vals["A"])))[i],
+                                      pol["max_frequency"][1])}
+            pairs = [make[k] for k in req.constraint_names()]
+            rows.append([v for v, _ in pairs])
+            grads.append([g for _, g in pairs])
+    measures = {k: np.asarray(v, float) for k, v in meas.items()}
+    return np.asarray(rows, float), np.asarray(grads, float), measures
 
 
 def evaluate_requirements(problem: Any, p: Any) -> list[RequirementValues]:
@@ -167,7 +223,7 @@ def evaluate_requirements(problem: Any, p: Any) -> list[RequirementValues]:
     for i, name in enumerate(problem.requirement_names):
         fn = compiled(problem, ("requirement", i), lambda i=i: _compiled_requirement(problem, i))
         vals, jac = fn(jnp.asarray(p, problem.p0.dtype))
-        vals = {k: np.asarray(v, float) for k, v in vals.items()}
-        c = vals.pop("c")
-        out.append(RequirementValues(name, c, np.asarray(jac, float), vals))
+        c, dc, measures = _constraints(problem.requirements[i], {k: np.asarray(v, float) for k, v in vals.items()},
+                                       {k: np.asarray(v, float) for k, v in jac.items()})
+        out.append(RequirementValues(name, c, dc, measures))
     return out
