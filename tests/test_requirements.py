@@ -9,37 +9,18 @@ The tracking cost alone wants ``k* = 4.75``; a margin or pole requirement stops 
 import math
 
 import control
-import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.optimize as so
 
 import ctpg
-from ctpg.model.policies import Bounded, Constant
 from ctpg.model.requirements import RequirementError, disk_for, disk_gain_phase
 from ctpg.solve.requirements import evaluate_requirements
-from ctpg.systems.linear import LinearPlant
+from ctpg.systems.linear import lag_gain, lag_problem
 
-A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, -3.0, -3.0]])
-B = np.array([[0.0], [0.0], [1.0]])
-LO, HI = 0.01, 7.9
 POINT = ctpg.OperatingPoints(t=[0.0], s=[[0.0, 0.0, 0.0]], r=[[0.0]])
-STRUCTURE = ctpg.FunctionStructure(
-    n_xc=0, n_gains=1, policy_inputs_fn=lambda t, xc, y, r: jnp.zeros(1, y.dtype),
-    dynamics_fn=lambda t, xc, y, r, K: jnp.zeros(0, y.dtype), control_fn=lambda t, xc, y, r, K: jnp.stack([K[0] * (r[0] - y[0])]))
 PHASES = (ctpg.BFGS(iterations=60),)
-
-
-def gain(p):
-    return LO + (HI - LO) / (1 + math.exp(-float(np.ravel(p)[0])))
-
-
-def lag(k0, requirements=()):
-    policy = Bounded(Constant(jnp.array([math.log((k0 - LO) / (HI - k0))])), (LO,), (HI,))  # the gain starts at k0
-    return ctpg.Problem(plant=LinearPlant(A, B), structure=STRUCTURE, policy=policy,
-                        cost=ctpg.Cost(running=lambda t, x, xc, y, u, r: (x[0] - r[0]) ** 2 + 1e-3 * u[0] ** 2),
-                        scenarios=ctpg.Scenarios(np.zeros((1, 3)), np.ones((1, 1))), t_span=(0.0, 30.0),
-                        solver=ctpg.SolverSettings(rtol=1e-8, atol=1e-10), requirements=requirements)
+gain, lag = lag_gain, lag_problem
 
 
 def control_alpha(k, skew=0.0):
@@ -155,3 +136,85 @@ def test_a_soft_requirement_is_a_weighted_penalty(free):
     assert merit.J == pytest.approx(ev(np.asarray(pr.p0)).J + 50.0 * np.sum(np.maximum(v.c, 0) ** 2), rel=1e-12)
     res = ctpg.tune(pr, phases=PHASES)
     assert 1.85 < gain(res.p_final) < gain(free.p_final)  # a compromise, between the bound and k*
+
+
+# ---------------------------------------------------------------- config and command line
+MISSILE_REQ = """
+[problem.scenarios]
+h0 = [5000.0]
+V0 = [800.0]
+az_cmd = [-50.0, 50.0]
+[solver]
+t_final = 1.0
+[adam]
+iterations = 0
+[bfgs]
+iterations = 2
+[[requirements]]
+kind = "margins"
+name = "low_alpha"
+gm_db = 6.0
+pm_deg = 30.0
+at = { alpha_deg = [0.0, 2.0], mach = [2.4], h = [5000.0] }
+"""
+
+
+@pytest.mark.parametrize("table, message", [
+    ('kind = "margin"\nat = { h = [5000.0] }', r"requirements\[0\].kind: must be one of 'margins', 'poles', got 'margin'"),
+    ('kind = "poles"\nmax_real = -1.0\ngm_db = 6.0\nat = { h = [5000.0] }',
+     r"unknown config key\(s\) requirements\[0\].gm_db; a poles requirement takes"),
+    ('kind = "margins"\ngm_db = 6.0\npm_deg = 30.0', r"requirements\[0\].at: must be a table of operating-point grid axes"),
+    ('kind = "margins"\ngm_db = "six"\npm_deg = 30.0\nat = { h = [5000.0] }', r"requirements\[0\].gm_db"),
+    ('kind = "margins"\ngm_db = 6.0\npm_deg = 95.0\nat = { h = [5000.0] }', r"requirements\[0\]: Margins.pm_deg: must lie in \(0, 90\)"),
+    ('kind = "margins"\ngm_db = 6.0\npm_deg = 30.0\nat = { height = [5000.0] }', r"requirements\[0\].at: .*unknown axis \['height'\]"),
+])
+def test_requirement_tables_are_checked_by_name(tmp_path, table, message):
+    from ctpg.runs import config as cfgmod
+    from ctpg.runs.config import ConfigError
+
+    f = tmp_path / "r.toml"
+    f.write_text(MISSILE_REQ.split("[[requirements]]")[0] + "[[requirements]]\n" + table + "\n")
+    with pytest.raises(ConfigError, match=message):
+        cfgmod.build_problem(cfgmod.load("missile", None, f))
+
+
+def test_requirement_tables_round_trip_and_build_at_the_trimmed_points(tmp_path):
+    from ctpg.runs import config as cfgmod
+
+    f = tmp_path / "r.toml"
+    f.write_text(MISSILE_REQ)
+    cfg = cfgmod.load("missile", None, f)
+    assert cfgmod.from_dict(cfgmod.read_toml_text(cfgmod.to_toml(cfg))) == cfg
+    pr = cfgmod.build_problem(cfg)
+    (req,) = pr.requirements
+    assert pr.requirement_names == ["low_alpha"] and len(req.at) == 2 and req.hard and req.channel == 0
+    np.testing.assert_array_equal(req.at.coords["alpha_deg"], [0.0, 2.0])
+    assert req.alpha_required[0] == pytest.approx(disk_for(6.0, 30.0))
+
+
+@pytest.mark.slow
+def test_train_and_analyse_a_missile_run_with_a_requirement(tmp_path, capsys):
+    import json
+
+    from ctpg.cli import main as cli
+    from ctpg.runs import rundir
+
+    f = tmp_path / "r.toml"
+    f.write_text(MISSILE_REQ)
+    out = tmp_path / "run"
+    assert cli.main(["train", "missile", "--config", str(f), "--out", str(out), "--no-progress", "--no-figures"]) == 0
+    head = (out / "history.csv").read_text().splitlines()[0].split(",")
+    assert head[-4:] == ["cost", "low_alpha_worst", "low_alpha_violations", "infeasible"]
+    hist = rundir.read_history(out / "history.csv")
+    summ = json.loads((out / "summary.json").read_text())
+    assert summ["requirements"]["low_alpha"]["points"] == 2 and summ["requirements"]["low_alpha"]["hard"]
+    assert summ["requirements"]["low_alpha"]["violations"] == int(hist[-1].extra["low_alpha_violations"])
+    assert json.loads((out / "problem.json").read_text())["requirements"][0]["name"] == "low_alpha"
+    grid = tmp_path / "g.json"
+    grid.write_text(json.dumps({"h": [5000.0], "mach": [2.4], "alpha_deg": [0.0, 2.0, 4.0]}))
+    assert cli.main(["analyse", str(out), "--grid", str(grid)]) == 0
+    report = (out / "analysis" / "report.md").read_text()
+    assert "## Requirements" in report and "low_alpha (margins, hard):" in report
+    data = json.loads((out / "analysis" / "analysis.json").read_text())
+    checked = data["cases"]["learned"]["requirements"]["low_alpha"]
+    assert len(checked["points"]) == 2 and checked["passed"] == sum(p["pass"] for p in checked["points"])

@@ -14,16 +14,18 @@ solution) the LQR gain ``W* = -R^{-1} B^T P_are`` minimises ``J`` for every ``x_
 from __future__ import annotations
 
 import dataclasses
+import math
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.linalg as sla
 
-from ctpg.model.policies import Linear
+from ctpg.model.policies import Bounded, Constant, Linear
 from ctpg.model.problem import Cost, L2Regulariser, Problem, SolverSettings, StateBounds
 from ctpg.model.scenarios import Scenarios
-from ctpg.model.structures import StaticFeedback
+from ctpg.model.structures import FunctionStructure, StaticFeedback
 
 Array = jax.Array
 
@@ -92,3 +94,35 @@ def lqr_problem(
         solver=SolverSettings(rtol=rtol, atol=atol),
         valid=StateBounds((-1e6,) * n, (1e6,) * n),
     )
+
+
+#: The third-order lag ``P = 1/(s + 1)^3`` in companion form (``x[0]`` the output).
+LAG_A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, -3.0, -3.0]])
+LAG_B = np.array([[0.0], [0.0], [1.0]])
+#: The bounds of the lag problem's one gain.
+LAG_GAIN_BOUNDS = (0.01, 7.9)
+
+
+def lag_gain(p: Any) -> float:
+    """The gain ``k`` of :func:`lag_problem`'s parameters ``p``."""
+    lo, hi = LAG_GAIN_BOUNDS
+    return lo + (hi - lo) / (1 + math.exp(-float(np.ravel(p)[0])))
+
+
+def lag_problem(k0: float = 1.0, requirements: tuple[Any, ...] = ()) -> Problem:
+    """A problem with known answers for requirements (``docs/requirements.md``, ``tests/test_requirements.py``).
+
+    ``u = k (r - y)`` on ``P = 1/(s + 1)^3``, one scenario (a unit step from rest), cost
+    ``int (y - r)^2 + 1e-3 u^2 dt`` over 30 s; ``k`` (bounded in :data:`LAG_GAIN_BOUNDS`) starts at
+    ``k0``. The loop ``L = k P`` has its closed-loop poles at ``-1 + k^(1/3) e^(+-i pi/3)`` and
+    ``-1 - k^(1/3)`` (unstable from ``k = 8``); the cost alone is least at ``k* = 4.75``.
+    """
+    lo, hi = LAG_GAIN_BOUNDS
+    structure = FunctionStructure(
+        n_xc=0, n_gains=1, policy_inputs_fn=lambda t, xc, y, r: jnp.zeros(1, y.dtype),
+        dynamics_fn=lambda t, xc, y, r, K: jnp.zeros(0, y.dtype), control_fn=lambda t, xc, y, r, K: jnp.stack([K[0] * (r[0] - y[0])]))
+    policy = Bounded(Constant(jnp.array([math.log((k0 - lo) / (hi - k0))])), (lo,), (hi,))
+    return Problem(plant=LinearPlant(LAG_A, LAG_B), structure=structure, policy=policy,
+                   cost=Cost(running=lambda t, x, xc, y, u, r: (x[0] - r[0]) ** 2 + 1e-3 * u[0] ** 2),
+                   scenarios=Scenarios(np.zeros((1, 3)), np.ones((1, 1))), t_span=(0.0, 30.0),
+                   solver=SolverSettings(rtol=1e-8, atol=1e-10), requirements=tuple(requirements))
