@@ -167,7 +167,8 @@ def test_schedules_are_merged_over_the_case_and_recorded(tmp_path):
     (lambda: cfgmod.from_dict({"experiment": {"case": "base", "schedule": "x"}}), r"experiment\.schedule: unknown schedule 'x' of missile"),
     (lambda: cfgmod.from_dict({"experiment": {"case": "base"}, "training": {"target_J": float("inf")}}),
      r"training\.target_J: must be a finite number, got inf"),
-    (lambda: cfgmod.from_dict({"training": {"target": 1.0}}), r"unknown config key training\.target; known in \[training\]: target_J"),
+    (lambda: cfgmod.from_dict({"training": {"target": 1.0}}),
+     r"unknown config key training\.target; known in \[training\]: init_params, target_J"),
 ])
 def test_bad_schedule_and_target_named(call, message):
     with pytest.raises(ConfigError, match=message):
