@@ -218,3 +218,18 @@ def test_train_and_analyse_a_missile_run_with_a_requirement(tmp_path, capsys):
     data = json.loads((out / "analysis" / "analysis.json").read_text())
     checked = data["cases"]["learned"]["requirements"]["low_alpha"]
     assert len(checked["points"]) == 2 and checked["passed"] == sum(p["pass"] for p in checked["points"])
+
+
+def test_a_run_with_hard_requirements_resumes_with_the_same_rounds(tmp_path):
+    """Stopped inside the augmented Lagrangian's rounds (iteration 20 of 35) and resumed: the same
+    history, multipliers and result as the run that was not stopped."""
+    problem = lag(5.0, (ctpg.Margins(8.0, 30.0, at=POINT),))
+    quiet = dict(progress=False, figures=False, log=lambda s: None)
+    full = ctpg.tune(problem, phases=PHASES)
+    d = tmp_path / "run"
+    part = ctpg.tune(problem, phases=PHASES, run_dir=d, checkpoint_every=1, callback=lambda rec, st: st.iteration >= 20, **quiet)
+    assert not part.state.done and 0 < part.state.multipliers.round < full.state.multipliers.round
+    rest = ctpg.tune(problem, phases=PHASES, run_dir=d, resume=True, **quiet)
+    assert [(r.J, r.evaluations, r.extra) for r in rest.history] == [(r.J, r.evaluations, r.extra) for r in full.history]
+    np.testing.assert_array_equal(rest.p_final, full.p_final)
+    assert rest.state.multipliers.round == full.state.multipliers.round and rest.state.multipliers.mu == full.state.multipliers.mu

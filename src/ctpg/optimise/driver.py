@@ -47,13 +47,19 @@ def _next_round(evaluate: Any, state: TrainState, phases: Sequence[AbstractPhase
     if m.round >= evaluate.settings.rounds:
         return False
     new, done = evaluate.update(state.p, m)
-    state.multipliers = evaluate.multipliers = new
     if done:
+        state.multipliers = evaluate.multipliers = new
         return False
+    evaluate.multipliers = new
+    try:
+        ev = drv.evaluate(state.p)  # the merit under the new multipliers: the phase starts from it
+    except KeyboardInterrupt:
+        evaluate.multipliers = m  # the state is as before the round: a resume makes the same update again
+        raise
     last = max((i for i, ph in enumerate(phases) if ph.iterations > 0), default=len(phases) - 1)
+    state.multipliers, state.ev = new, ev
     state.done, state.capped = False, None
     state.phase_index, state.phase_iteration, state.phase_state = last, 0, None  # the last phase that takes steps
-    state.ev = drv.evaluate(state.p)  # the merit under the new multipliers: the phase starts from it
     return True
 
 

@@ -342,10 +342,11 @@ class RunRecorder(AbstractObserver):
             return
         res = self.ensemble(st.p)
         J, n_failed = float(res.J), int(res.n_failed)
+        recorded = float(st.ev.extra.get("cost", st.ev.J))  # with requirements, ev.J is the merit: compare the cost
         rtol = 1e-9 if self.problem.p0.dtype == np.float64 else 1e-4
-        if n_failed != st.ev.n_failed or not math.isclose(J, st.ev.J, rel_tol=rtol, abs_tol=rtol):
+        if n_failed != st.ev.n_failed or not math.isclose(J, recorded, rel_tol=rtol, abs_tol=rtol):
             self._refuse_or_accept([f"the cost at the checkpointed parameters (iteration {st.iteration - 1}) is {J:.10g} "
-                                    f"with {n_failed} failed scenario(s) here, {st.ev.J:.10g} with {st.ev.n_failed} when recorded"])
+                                    f"with {n_failed} failed scenario(s) here, {recorded:.10g} with {st.ev.n_failed} when recorded"])
             # accepted: the old problem's costs are not comparable, so the best iterate starts again here
             st.best_p, st.best_J, st.best_failed = np.array(st.p, dtype=float), J, n_failed
 
