@@ -109,10 +109,8 @@ class RequirementsEvaluator:
         infeasible, k = 0.0, 0
         m = self.multipliers
         for name, hard, v in zip(self.names, self.hard, self._values(self.problem, p)):
-            bad = ~np.isfinite(v.c)
-            c = np.where(bad, 1e3, v.c)  # a measure that could not be computed counts as badly violated
-            jac = np.where(bad[..., None], 0.0, v.jac).reshape(c.size, -1)
-            c = c.ravel()
+            c, jac = v.counted()  # a measure that could not be computed counts as badly violated
+            c, jac = c.ravel(), jac.reshape(c.size, -1)
             if hard:
                 lam = m.lam[k].ravel() if m is not None else np.zeros_like(c)
                 mu = m.mu if m is not None else float(self.settings.mu)
@@ -126,8 +124,8 @@ class RequirementsEvaluator:
                 w = float(self.problem.requirements[self.names.index(name)].weight)
                 merit += w * float(np.sum(viol**2))
                 grad += 2.0 * w * (jac.T @ viol)
-            extra[f"{name}_worst"] = float(np.max(v.c)) if not bad.any() else math.inf
-            extra[f"{name}_violations"] = float(np.sum(np.any(c.reshape(v.c.shape) > 0, axis=-1)))
+            extra[f"{name}_worst"] = v.worst
+            extra[f"{name}_violations"] = float(v.violations)
         extra["infeasible"] = infeasible
         return dataclasses.replace(ev, J=merit, grad=grad, extra=extra)
 
@@ -136,7 +134,7 @@ class RequirementsEvaluator:
         requirements hold and the multipliers have settled (no further round needed)."""
         st = self.settings
         vals = [v for v, h in zip(self._values(self.problem, p), self.hard) if h]
-        cs = [np.where(np.isfinite(v.c), v.c, 1e3) + st.feasibility for v in vals]  # as the merit takes them
+        cs = [v.counted()[0] + st.feasibility for v in vals]  # as the merit takes them
         violation = max(float(np.max(np.maximum(c, 0.0))) for c in cs)
         lam = [np.maximum(0.0, lam + m.mu * c) for lam, c in zip(m.lam, cs)]
         old, new = np.concatenate([x.ravel() for x in m.lam]), np.concatenate([x.ravel() for x in lam])

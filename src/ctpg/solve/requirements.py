@@ -30,6 +30,7 @@ Constraint values (``<= 0`` holds), per point: :class:`ctpg.model.requirements.M
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Any
 
 import jax
@@ -40,6 +41,8 @@ from ctpg.model.requirements import AbstractRequirement, Margins, Poles
 from ctpg.solve.compiled import compiled
 from ctpg.solve.linearise import _jacobians, _kept
 
+#: The violation a constraint value that could not be computed (non-finite) counts as.
+UNMEASURED = 1e3
 #: The frequency grid of the peak search (rad/s), and the golden-section steps that refine it.
 OMEGA = np.logspace(-3, 5, 321)
 REFINE_STEPS = 40
@@ -156,15 +159,21 @@ class RequirementValues:
     jac: np.ndarray
     measures: dict[str, np.ndarray]
 
+    def counted(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(c, jac)`` as the optimiser takes them: a value that could not be computed (non-finite)
+        counts as violated by :data:`UNMEASURED`, with no gradient."""
+        bad = ~np.isfinite(self.c)
+        return np.where(bad, UNMEASURED, self.c), np.where(bad[..., None], 0.0, self.jac)
+
     @property
     def worst(self) -> float:
-        """The largest constraint value over the points (> 0: violated)."""
-        return float(np.max(self.c))
+        """The largest constraint value over the points (> 0: violated; ``inf`` where one could not be computed)."""
+        return float(np.max(self.c)) if np.all(np.isfinite(self.c)) else math.inf
 
     @property
     def violations(self) -> int:
-        """How many points violate it (any of its constraints > 0)."""
-        return int(np.sum(np.any(self.c > 0, axis=1)))
+        """How many points violate it (any of its constraints > 0, or not computed)."""
+        return int(np.sum(np.any(self.counted()[0] > 0, axis=1)))
 
 
 def _compiled_requirement(problem: Any, index: int) -> Any:
