@@ -16,6 +16,8 @@ alone: no plotting, progress bar, file or command-line module. The run-directory
 
 import os as _os
 
+from ctpg.model import _signals as _signals  # first, before JAX: notes SIGINT from here on (see that module)
+
 # XLA's C++ logging is noisy on CPU (e.g. "algebraic simplifier" notices); keep it quiet
 # unless the user asked otherwise.
 _os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")

@@ -10,32 +10,29 @@ iterate, every Monte-Carlo chunk): a lost interrupt still stops the run there.
 from __future__ import annotations
 
 import signal
-from typing import Any
 
-_pending = False
-
-
-def _handler(signum: int, frame: Any) -> None:
-    global _pending
-    _pending = True
-    raise KeyboardInterrupt
+from ctpg.model import _signals
 
 
 def install() -> None:
     """SIGINT and SIGTERM (what a cluster scheduler sends) raise ``KeyboardInterrupt`` and set the
-    flag; SIGINT also where the process was started with it ignored (a shell's background job)."""
-    global _pending
-    _pending = False
-    signal.signal(signal.SIGTERM, _handler)
-    signal.signal(signal.SIGINT, _handler)
+    flag; SIGINT also where the process was started with it ignored (a shell's background job).
+    An interrupt noted since ``import ctpg`` (:mod:`ctpg.model._signals`) is kept."""
+    signal.signal(signal.SIGTERM, _signals.handler)
+    signal.signal(signal.SIGINT, _signals.handler)
+
+
+def clear() -> None:
+    """Forget the interrupt (a command has dealt with it; the next one in this process starts afresh)."""
+    _signals.seen = False
 
 
 def pending() -> bool:
-    """Whether an interrupt arrived since :func:`install`."""
-    return _pending
+    """Whether an interrupt arrived and was not yet dealt with."""
+    return _signals.seen
 
 
 def check() -> None:
     """Raise ``KeyboardInterrupt`` when an interrupt arrived (and was perhaps swallowed)."""
-    if _pending:
+    if _signals.seen:
         raise KeyboardInterrupt

@@ -137,7 +137,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         hit = summ["evaluations_to_target"]
         print(f"target J = {summ['target_J']:.6f}: " + (f"reached after {hit} evaluations, {summ['time_to_target_s']:.1f} s"
                                                         if hit is not None else "not reached"))
-    if summ["interrupted"]:
+    if summ["interrupted"] or interrupts.pending():  # pending: the interrupt was swallowed (the run may have finished)
         print(f"stopped at iteration {summ['stopped_at_iteration']}; resume with: "
               f"ctpg train {args.problem} --resume --out {out}", file=sys.stderr)
         return EXIT_INTERRUPTED
@@ -524,6 +524,8 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"ctpg {who}: error: {lost}", file=sys.stderr)
         return EXIT_LOST_PROCESS
+    finally:
+        interrupts.clear()  # dealt with: a later command in this process (a test's, say) starts afresh
 
 
 if __name__ == "__main__":
