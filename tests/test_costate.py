@@ -88,15 +88,17 @@ def lqr_passes(lqr_tight):
         def one(x0, r, th):
             fwd = solve_forward(prob, p, x0, r, th, dense=True)
             bwd = costate_backward(prob, fwd, p, r, th, t_start, rtol, atol)
-            g_bs, s_back, ok_bs, st_bs = backsolve_backward(prob, fwd.ys[-1][: prob.n_s], p, r, th, t_start, rtol, atol)
+            g_bs, lam_bs, s_back, ok_bs, st_bs = backsolve_backward(prob, fwd.ys[-1][: prob.n_s], p, r, th, t_start, rtol, atol)
+            passes = dict(grid=forward_grid_backward(prob, fwd, p, r, th, t_start, rtol, atol),
+                          steps=interpolating_backward(prob, fwd, p, r, th, t_start, rtol, atol, mu="steps"),
+                          ode=interpolating_backward(prob, fwd, p, r, th, t_start, rtol, atol, mu="ode"))
             return dict(
                 status=status_of(fwd),
                 fwd_accepted=fwd.stats["num_accepted_steps"],
-                grid=forward_grid_backward(prob, fwd, p, r, th, t_start, rtol, atol),
-                steps=interpolating_backward(prob, fwd, p, r, th, t_start, rtol, atol, mu="steps"),
-                ode=interpolating_backward(prob, fwd, p, r, th, t_start, rtol, atol, mu="ode"),
+                **{k: (g, ok, st) for k, (g, _, ok, st) in passes.items()},
                 quadrature=gradient_quadrature(prob, fwd, bwd, p, r, th, t_start, rtol, atol),
                 backsolve=(g_bs, ok_bs, st_bs),
+                lam0={**{k: v[1] for k, v in passes.items()}, "quadrature": bwd.ys[-1], "backsolve": lam_bs},
                 s_back=s_back,
                 dense=jax.vmap(lambda t: dense_state(fwd, t))(tq),
                 evaluate=jax.vmap(fwd.evaluate)(tq),
@@ -111,6 +113,18 @@ def lqr_passes(lqr_tight):
 
 
 PASSES = ["grid", "steps", "ode", "quadrature", "backsolve"]
+
+
+def test_every_pass_ends_at_the_same_costate(lqr_passes):
+    """``lambda(t_0) = dJ/ds_0``, the same from every backward pass (rel 1e-7 at rtol 1e-10), and
+    from t_start = t_0 the terminal costate itself (no step taken)."""
+    full, empty = lqr_passes
+    ref = full["lam0"]["grid"]
+    assert np.all(np.abs(ref) > 1e-3)
+    for name in PASSES[1:]:
+        np.testing.assert_allclose(full["lam0"][name], ref, rtol=1e-7, atol=1e-12)
+    for name in PASSES[1:]:
+        np.testing.assert_allclose(empty["lam0"][name], empty["lam0"]["grid"], rtol=1e-12)
 
 
 @pytest.mark.slow
@@ -189,7 +203,7 @@ def test_forward_grid_takes_no_step_longer_than_a_forward_step(pendulum_default,
     def run(p):
         def one(x0, r, th):
             fwd = solve_forward(prob, p, x0, r, th, dense=True)
-            _, ok, (acc, _) = forward_grid_backward(prob, fwd, p, r, th, jnp.asarray(prob.t_span[1]), rtol, atol)
+            _, _, ok, (acc, _) = forward_grid_backward(prob, fwd, p, r, th, jnp.asarray(prob.t_span[1]), rtol, atol)
             return status_of(fwd), fwd.stats["num_accepted_steps"], ok, acc
 
         return jax.vmap(one)(x0s, rs, ths)

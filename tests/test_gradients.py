@@ -192,3 +192,67 @@ def test_interpolating_options_are_checked():
     for cls in (Interpolating, Quadrature, Backsolve):
         with pytest.raises(ValueError, match=f"{cls.__name__}.rtol: must be > 0"):
             cls(rtol=0.0)
+
+
+# ---------------------------------------------------------- derivatives in the scenario
+def _method(name):
+    return Interpolating(grid="adaptive") if name == ADAPTIVE_INTERPOLATING else method_class(name)()
+
+
+def _scenario_grads(problem, method, p, x0s, rs, thetas):
+    """``scenario_value_and_grad`` of every scenario, under ``vmap``."""
+    fn = jax.jit(jax.vmap(lambda x0, r, th: method.scenario_value_and_grad(problem, jnp.asarray(p), x0, r, th)))
+    return fn(x0s, rs, thetas)
+
+
+@pytest.mark.parametrize("name", ADAPTIVE)
+def test_the_derivative_in_the_initial_state_matches_the_closed_form(lqr_tight, name):
+    """``J(x_0) = x_0^T M x_0`` (:func:`closed_form_cost`), so ``dJ/dx_0 = 2 M x_0``: the costate at t_0."""
+    prob = lqr_tight.problem.with_varying_theta()
+    W = np.asarray(LQR["W0"])
+    g = _scenario_grads(prob, _method(name), prob.p0, *prob.scenario_arrays())
+    def J(x0):
+        return closed_form_cost(LQR["A"], LQR["B"], W, LQR["Q"], LQR["R"], LQR["S"], LQR["T"], x0)
+
+    for j, x0 in enumerate(LQR["x0s"]):
+        exact = np.array([(J(x0 + 1e-6 * e) - J(x0 - 1e-6 * e)) / 2e-6 for e in np.eye(2)])  # J quadratic: exact differences
+        np.testing.assert_allclose(np.asarray(g.x0[j]), exact, rtol=1e-7, atol=1e-10)
+        assert float(g.cost[j]) == pytest.approx(J(x0), rel=1e-9)
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_the_derivatives_in_the_scenario_match_finite_differences_and_direct(pendulum_tight, pendulum_p, name):
+    """The pendulum's cost in its initial state, reference and plant parameters (mass and damping
+    scales, set away from nominal), under vmap: central differences of the method's own cost (rel
+    1e-6) and, for the continuous methods, the discretise-then-optimise derivatives (rel 1e-6)."""
+    prob = pendulum_tight.problem.with_varying_theta()
+    x0s, rs, thetas = (np.asarray(a)[[0, 3]] for a in prob.scenario_arrays())
+    thetas = thetas * np.array([[1.3, 0.7], [0.8, 1.4]])
+    method = _method(name)
+    g = _scenario_grads(prob, method, pendulum_p, x0s, rs, thetas)
+    assert np.all(np.asarray(g.status) == 0)
+    cost = jax.jit(lambda x0, r, th: method.cost(prob, jnp.asarray(pendulum_p), x0, r, th).cost)
+    for j in range(2):
+        args = [x0s[j], rs[j], thetas[j]]
+        for k, got in enumerate((g.x0[j], g.r[j], g.theta[j])):
+            fd = []
+            for i in range(args[k].size):
+                e = np.zeros_like(args[k])
+                e[i] = 1e-5
+                up, down = list(args), list(args)
+                up[k], down[k] = args[k] + e, args[k] - e
+                fd.append((float(cost(*up)) - float(cost(*down))) / 2e-5)
+            np.testing.assert_allclose(np.asarray(got), fd, rtol=1e-6, atol=1e-9)
+    if name != "euler":
+        ref = _scenario_grads(prob, _method("direct"), pendulum_p, x0s, rs, thetas)
+        for a, b in ((g.x0, ref.x0), (g.r, ref.r), (g.theta, ref.theta)):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-10)
+
+
+def test_a_failed_scenario_has_no_derivative_in_the_scenario(pendulum_tight, pendulum_p):
+    prob = pendulum_tight.problem.with_varying_theta().with_(failure_cost=123.0)
+    x0, r, th = (np.asarray(a)[:1] for a in prob.scenario_arrays())
+    x0 = x0 * 0 + 1e7  # outside the valid region from the start
+    g = _scenario_grads(prob, Interpolating(), pendulum_p, x0, r, th)
+    assert int(g.status[0]) != 0 and float(g.cost[0]) == 123.0
+    assert not np.any(np.asarray(g.x0)) and not np.any(np.asarray(g.r)) and not np.any(np.asarray(g.theta))

@@ -114,6 +114,26 @@ def test_a_hard_gain_margin_stops_the_gain_at_the_bound_python_control_gives(sta
     assert gain(res.p_best) == pytest.approx(k_max, rel=1e-5)
 
 
+def test_an_infeasible_start_is_first_moved_inside_the_hard_requirements():
+    """The restoration phase: from k0 = 5 (disk margin too small) the violation alone is minimised
+    first (iteration 1, ``restore``), then the rounds end at the same bound as without it."""
+    from ctpg.optimise.constrained import AugmentedLagrangian
+
+    req = ctpg.Margins(8.0, 30.0, at=POINT)
+    res = ctpg.tune(lag(5.0, (req,)), phases=PHASES)
+    init, restore = res.history[:2]
+    assert (init.phase, restore.phase) == ("init", "restore")
+    assert init.extra["margins_violations"] == 1 and init.extra["margins_worst"] > 0.1
+    assert restore.extra["margins_violations"] == 0 and restore.extra["margins_worst"] < 0
+    info = res.state.restoration
+    assert info["violation_before"] == pytest.approx(init.extra["margins_worst"], rel=1e-12) and info["violation_after"] == 0
+    assert info["evaluations"] >= info["iterations"] >= 1 and restore.evaluations == init.evaluations + 1
+    off = ctpg.tune(lag(5.0, (req,)), phases=PHASES, constraints=AugmentedLagrangian(restore=False))
+    assert "restore" not in [r.phase for r in off.history] and off.state.restoration is None
+    k_max = gain(off.p_final)
+    assert gain(res.p_final) == pytest.approx(k_max, rel=1e-6) and gain(res.p_best) == pytest.approx(k_max, rel=1e-6)
+
+
 def test_an_inactive_hard_requirement_leaves_the_optimum_where_it_was(free):
     res = ctpg.tune(lag(1.0, (ctpg.Margins(1.5, 10.0, at=POINT),)), phases=PHASES)  # k* = 4.75 meets 1.5 dB / 10 deg
     np.testing.assert_array_equal(res.p_final, free.p_final)
@@ -200,7 +220,7 @@ def test_train_and_analyse_a_missile_run_with_a_requirement(tmp_path, capsys):
     from ctpg.runs import rundir
 
     f = tmp_path / "r.toml"
-    f.write_text(MISSILE_REQ)
+    f.write_text(MISSILE_REQ)  # the untrained network's frozen loops there miss the requirement
     out = tmp_path / "run"
     assert cli.main(["train", "missile", "--config", str(f), "--out", str(out), "--no-progress", "--no-figures"]) == 0
     head = (out / "history.csv").read_text().splitlines()[0].split(",")
@@ -209,6 +229,9 @@ def test_train_and_analyse_a_missile_run_with_a_requirement(tmp_path, capsys):
     summ = json.loads((out / "summary.json").read_text())
     assert summ["requirements"]["low_alpha"]["points"] == 2 and summ["requirements"]["low_alpha"]["hard"]
     assert summ["requirements"]["low_alpha"]["violations"] == int(hist[-1].extra["low_alpha_violations"])
+    assert [r.phase for r in hist[:2]] == ["init", "restore"] and hist[0].extra["low_alpha_violations"] == 2
+    assert hist[1].extra["low_alpha_violations"] == 0 and summ["restoration"]["violation_after"] == 0
+    assert summ["requirements"]["low_alpha"]["best_violations"] == 0 and summ["requirements"]["low_alpha"]["best_worst"] < 0
     assert json.loads((out / "problem.json").read_text())["requirements"][0]["name"] == "low_alpha"
     grid = tmp_path / "g.json"
     grid.write_text(json.dumps({"h": [5000.0], "mach": [2.4], "alpha_deg": [0.0, 2.0, 4.0]}))
@@ -218,6 +241,7 @@ def test_train_and_analyse_a_missile_run_with_a_requirement(tmp_path, capsys):
     data = json.loads((out / "analysis" / "analysis.json").read_text())
     checked = data["cases"]["learned"]["requirements"]["low_alpha"]
     assert len(checked["points"]) == 2 and checked["passed"] == sum(p["pass"] for p in checked["points"])
+    assert checked["passed"] == 2 and data["cases"]["untrained"]["requirements"]["low_alpha"]["passed"] == 0  # the effect
 
 
 def test_a_run_with_hard_requirements_resumes_with_the_same_rounds(tmp_path):

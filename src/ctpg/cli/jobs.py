@@ -144,7 +144,7 @@ def train(
             result = tune_in(built.problem, out, method=built.method, phases=built.phases, callback=stop, resume=resume, p0=p0,
                              progress=progress, checkpoint_every=cfg.output.checkpoint_every, figures=figures, log=log,
                              target_J=cfg.training.target_J, sources=cfgmod.factory_files(cfg.experiment.problem),
-                             accept_changes=accept_changes,
+                             accept_changes=accept_changes, constraints=built.constraints,
                              summary_extra={"problem": cfg.experiment.problem, "case": cfg.experiment.case,
                                          "schedule": cfg.experiment.schedule, "seed": cfg.experiment.seed})
             if primary and recorded is not None and resume_changes and not result.ran:
@@ -430,15 +430,22 @@ def results_table(summaries: dict[str, dict[str, Any]], paper: Mapping[str, Mapp
 
 # --------------------------------------------------------------------- analyse
 def analysis_cases(run_dir: Path, compare: Sequence[str | Path]) -> tuple[list[Case], dict[str, Any]]:
-    """The cases of ``ctpg analyse``: the run's trained and untrained policy and each compared run's, with the
-    system each one's config names (case name -> system)."""
+    """The cases of ``ctpg analyse``: the run's trained policy, its start (``"initial"``: the
+    ``[training] init_params`` it started from; else ``"untrained"``: the config's own initial
+    parameters) and each compared run's, with the system each one's config names (case name -> system)."""
     run = _load_run(run_dir)
     if run.problem is None:
         raise RunError(f"{run_dir}: no config.toml, so the problem cannot be rebuilt for the analysis")
     system = cfgmod.resolve_system(run.config.experiment.problem)
-    cases = [Case("learned", run.problem, run.params_best, f"{run_dir} (params_best.npy)"),
-             Case("untrained", run.problem, np.asarray(run.problem.p0), "the same config's initial parameters (same seed)")]
-    systems = {"learned": system, "untrained": system}
+    init = run.config.training.init_params if run.config is not None else None
+    if init is not None and Path(init).is_file():  # the run started from given parameters: compare with those
+        start = Case("initial", run.problem, rundir.load_params(init, run.problem.n_params),
+                     f"the run's starting parameters ([training] init_params = {init})")
+    else:
+        start = Case("untrained", run.problem, np.asarray(run.problem.p0), "the same config's initial parameters (same seed)"
+                     + (f"; [training] init_params = {init} is not there" if init is not None else ""))
+    cases = [Case("learned", run.problem, run.params_best, f"{run_dir} (params_best.npy)"), start]
+    systems = {"learned": system, start.name: system}
     for other in compare:
         o = _load_run(other)
         if o.problem is None:

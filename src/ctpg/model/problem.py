@@ -448,6 +448,14 @@ class Problem:
         """A copy with some fields replaced (the policy template included)."""
         return dataclasses.replace(self, **changes)
 
+    def with_varying_theta(self) -> Problem:
+        """A copy whose plant receives each scenario's own ``theta`` even where the scenarios share
+        one vector (which :meth:`_theta` otherwise folds in as a constant), so that scenarios with
+        other plant parameters, and derivatives in ``theta``, can be computed (falsification)."""
+        new = dataclasses.replace(self)
+        object.__setattr__(new, "_uniform_theta", None)
+        return new
+
     # ------------------------------------------------------------------ checks
     def _check_requirements(self) -> None:
         reqs = tuple(self.requirements)

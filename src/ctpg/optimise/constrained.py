@@ -46,7 +46,9 @@ class AugmentedLagrangian:
     ``rounds``: multiplier updates at most; ``mu``: the first penalty parameter; ``growth``: its
     increase when a round did not cut the largest violation to a quarter; ``feasibility``: the
     largest constraint value counted as met; ``multiplier_tol``: the relative change of the
-    multipliers under which they have settled.
+    multipliers under which they have settled; ``restore``: when the start violates a hard
+    requirement, first minimise the violation alone (:meth:`RequirementsEvaluator.restore`), at
+    most ``restore_iterations`` L-BFGS-B iterations, aiming ``restore_margin`` inside every bound.
     """
 
     rounds: int = 10
@@ -54,6 +56,9 @@ class AugmentedLagrangian:
     growth: float = 10.0
     feasibility: float = 1e-6
     multiplier_tol: float = 1e-3
+    restore: bool = True
+    restore_iterations: int = 200
+    restore_margin: float = 0.02
 
     def __post_init__(self) -> None:
         owner = "AugmentedLagrangian"
@@ -62,6 +67,13 @@ class AugmentedLagrangian:
             v = getattr(self, name)
             require(isinstance(v, int | float) and math.isfinite(v) and v > 0, ValueError, owner, name, "must be > 0", v)
         require(self.growth >= 1, ValueError, owner, "growth", "must be >= 1", self.growth)
+        require(isinstance(self.restore, bool), ValueError, owner, "restore", "must be true or false", self.restore)
+        require(isinstance(self.restore_iterations, int) and not isinstance(self.restore_iterations, bool)
+                and self.restore_iterations >= 1, ValueError, owner, "restore_iterations", "must be an integer >= 1",
+                self.restore_iterations)
+        m = self.restore_margin
+        require(isinstance(m, int | float) and not isinstance(m, bool) and math.isfinite(m) and m >= 0, ValueError, owner,
+                "restore_margin", "must be >= 0", m)
 
 
 @dataclasses.dataclass
@@ -101,6 +113,52 @@ class RequirementsEvaluator:
         """Zero multipliers (shaped by the requirements at ``p``) and the first ``mu``."""
         vals = self._values(self.problem, p)
         return Multipliers([np.zeros_like(v.c) for v, h in zip(vals, self.hard) if h], float(self.settings.mu))
+
+    def _hard_violation(self, p: np.ndarray, margin: float) -> tuple[float, np.ndarray, float]:
+        """``(sum_i max(0, c_i + margin)^2, its gradient, max_i max(0, c_i))`` over the hard constraints."""
+        value, grad, worst = 0.0, np.zeros(np.size(p)), 0.0
+        for hard, v in zip(self.hard, self._values(self.problem, p)):
+            if hard:
+                c, jac = v.counted()
+                c, jac = c.ravel(), jac.reshape(c.size, -1)
+                viol = np.maximum(0.0, c + margin)
+                value += float(np.sum(viol**2))
+                grad += 2.0 * (jac.T @ viol)
+                worst = max(worst, float(np.max(np.maximum(c, 0.0))))
+        return value, grad, worst
+
+    def restore(self, p: np.ndarray) -> tuple[np.ndarray, dict[str, Any]] | None:
+        """A start that meets the hard requirements, or ``None`` when ``p`` already does (or
+        ``restore`` is off): ``argmin_p sum_i max(0, c_i(p) + restore_margin)^2`` over the hard
+        constraint values by SciPy's L-BFGS-B from ``p``.
+
+        Why: the spectral abscissa and the disk margin are not smooth where the dominant pole or the
+        peak frequency changes, and an augmented Lagrangian started far outside the feasible set
+        lets the cost pull against constraints whose gradients keep switching; BFGS's line search
+        then fails (seen on the missile, ``docs/requirements.md``). The violation alone costs only
+        the frozen-point linearisations, no simulation, so this feasibility phase (the restoration
+        phase of filter and interior methods; Nocedal & Wright 2006, Sec. 15.5 and 19.3) is cheap,
+        and the rounds then start feasible, with the cost to recover.
+
+        Returns ``(p_restored, info)``; ``info`` holds ``violation_before`` and ``violation_after``
+        (the largest hard constraint value, 0 when met), ``iterations``, ``evaluations``
+        (requirement evaluations) and ``distance`` (``|p_restored - p|``)."""
+        st = self.settings
+        if not st.restore or not self.has_hard:
+            return None
+        p = np.asarray(p, float)
+        before = self._hard_violation(p, 0.0)[2]
+        if before <= st.feasibility:
+            return None
+        import scipy.optimize
+
+        res = scipy.optimize.minimize(lambda q: self._hard_violation(q, st.restore_margin)[:2], p, jac=True,
+                                      method="L-BFGS-B", options={"maxiter": st.restore_iterations})
+        q = np.asarray(res.x, float)
+        after = self._hard_violation(q, 0.0)[2]
+        info = {"violation_before": before, "violation_after": after, "iterations": int(res.nit),
+                "evaluations": int(res.nfev), "distance": float(np.linalg.norm(q - p)), "message": str(res.message)}
+        return q, info
 
     def __call__(self, p: np.ndarray, subset: np.ndarray | None = None) -> Evaluation:
         ev = self.base(p) if subset is None else self.base(p, subset)

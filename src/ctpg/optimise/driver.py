@@ -91,7 +91,9 @@ def minimise(
 
     An ``evaluate`` with hard requirements (:class:`ctpg.optimise.constrained.RequirementsEvaluator`)
     runs the augmented Lagrangian's rounds: after the phases end, the multipliers are updated and
-    the last phase runs again, until the requirements hold (:mod:`ctpg.optimise.constrained`). The
+    the last phase runs again, until the requirements hold (:mod:`ctpg.optimise.constrained`); a
+    start that violates them is first moved to meet them (a ``"restore"`` iterate after ``"init"``,
+    :meth:`ctpg.optimise.constrained.RequirementsEvaluator.restore`). The
     best iterate is the one with the fewest failed scenarios, then met requirements, then the
     lowest cost; ``J_final`` and ``J_best`` are costs, without penalty terms.
     """
@@ -125,8 +127,14 @@ def minimise(
         if drv.reached:
             state.stops.append(("init", StopReason.TARGET_REACHED))
             state.done = True
+        if not stopped and not state.done and state.iteration == 1 and getattr(evaluate, "has_hard", False):
+            restored = evaluate.restore(state.p)  # a start violating hard requirements: minimise the violation first
+            if restored is not None:
+                state.restoration = restored[1]
+                stopped = drv.record("restore", restored[0], drv.evaluate(restored[0]))
         n_all = getattr(evaluate, "n_scenarios", None)
-        if state.iteration == 1 and not state.done and n_all and state.ev.n_failed >= n_all:
+        at_start = state.iteration == (2 if getattr(state, "restoration", None) is not None else 1)
+        if at_start and not state.done and n_all and state.ev.n_failed >= n_all:
             state.stops.append(("init", StopReason.ALL_FAILED))  # every gradient is zero: no phase can move
             state.done = True
         while True:

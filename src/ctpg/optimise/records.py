@@ -101,6 +101,10 @@ class TrainState:
     multipliers: Any = None
     #: ``(failed scenarios, requirements violated, cost)`` of the best iterate (the order it is chosen by).
     best_rank: tuple[int, bool, float] | None = None
+    #: The iteration of the best iterate (``best_p``).
+    best_iteration: int | None = None
+    #: What the feasibility phase before the rounds did (:meth:`ctpg.optimise.constrained.RequirementsEvaluator.restore`), if it ran.
+    restoration: dict[str, Any] | None = None
 
 
 @dataclasses.dataclass
@@ -194,6 +198,7 @@ class Driver:
         best = st.best_rank if st.best_rank is not None else (st.best_failed, False, st.best_J)
         if not ev.batch and rank < best:  # fewest failures, then met requirements, then the lowest cost
             st.best_p, st.best_J, st.best_failed, st.best_rank = st.p.copy(), rank[2], ev.n_failed, rank
+            st.best_iteration = rec.iteration
         stop = bool(self.callback(rec, st)) if self.callback is not None else False
         if self.target_J is not None and not ev.batch and ev.n_failed == 0 and not rank[1] and rank[2] <= self.target_J:
             self.reached = True

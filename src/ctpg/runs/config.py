@@ -40,6 +40,7 @@ import numpy as np
 
 from ctpg.model._validation import ConfigError, _coerce, _keys, reworded, section_from_dict
 from ctpg.model.system import System
+from ctpg.optimise.constrained import AugmentedLagrangian
 from ctpg.optimise.phases import BFGS, Adam
 from ctpg.runs.registry import BUILTIN, DEFAULT
 from ctpg.runs.sources import user_line
@@ -199,6 +200,8 @@ class ExperimentConfig:
     bfgs: BFGS = dataclasses.field(default_factory=BFGS)
     training: TrainingSection = TrainingSection()
     output: OutputSection = OutputSection()
+    #: ``[constraints]``: how hard requirements are enforced (the augmented Lagrangian's settings)
+    constraints: AugmentedLagrangian = dataclasses.field(default_factory=AugmentedLagrangian)
     #: ``[[requirements]]`` tables (:func:`requirement_tables`), built into requirement objects with the problem
     requirements: tuple[dict[str, Any], ...] = ()
 
@@ -530,6 +533,7 @@ class Built:
     problem: Any
     method: Any
     phases: list[Any]
+    constraints: Any = None
 
 
 def set_dtype(dtype: str) -> None:
@@ -584,4 +588,4 @@ def build(cfg: ExperimentConfig, *, method: str | None = None) -> Built:
     """Problem, gradient method and optimiser phases for a config."""
     problem = build_problem(cfg)
     phases = [cfg.adam, cfg.bfgs]  # always both: a checkpoint knows its phase by position (0 iterations: skipped)
-    return Built(problem, gradient_method(cfg, method), phases)
+    return Built(problem, gradient_method(cfg, method), phases, cfg.constraints)

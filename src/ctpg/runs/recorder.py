@@ -249,8 +249,22 @@ def _requirement_entries(result: TrainResult, problem: Problem) -> dict[str, Any
     reqs = {name: {"hard": req.hard, "points": len(req.at), "worst": finite_or_none(last.get(f"{name}_worst", float("nan"))),
                    "violations": int(last.get(f"{name}_violations", 0)), "met": last.get(f"{name}_violations", 1) == 0}
             for name, req in zip(problem.requirement_names, problem.requirements)}
+    best = _best_record(result)
+    if best is not None:
+        for name, entry in reqs.items():
+            entry["best_worst"] = finite_or_none(best.extra.get(f"{name}_worst", float("nan")))
+            entry["best_violations"] = int(best.extra.get(f"{name}_violations", 0))
     m = result.state.multipliers
-    return {"requirements": reqs, **({"constraint_rounds": m.round} if m is not None else {})}
+    restoration = getattr(result.state, "restoration", None)
+    return {"requirements": reqs, **({"constraint_rounds": m.round} if m is not None else {}),
+            **({"restoration": dict(restoration)} if restoration is not None else {})}
+
+
+def _best_record(result: TrainResult) -> Record | None:
+    """The history entry of the iterate saved as ``params_best.npy`` (``None`` for a checkpoint of an
+    older ctpg, which did not record it)."""
+    i = getattr(result.state, "best_iteration", None)
+    return next((r for r in result.history if r.iteration == i), None) if i is not None else None
 
 
 def refuse_existing_run(out: Path) -> None:

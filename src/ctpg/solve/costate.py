@@ -15,7 +15,10 @@ and the gradient is (eq. (7))
     \\frac{dJ}{dp} = \\frac{dR}{dp} + \\int_{t_0}^{t_f} \\big(L_p + \\lambda^T F_p\\big)\\,dt.
 
 Both products ``lambda^T F_s + L_s`` and ``lambda^T F_p + L_p`` come from one
-``jax.vjp`` of ``(F, L)`` with cotangent ``(lambda, 1)``.
+``jax.vjp`` of ``(F, L)`` with cotangent ``(lambda, 1)``. Every backward pass also returns
+``lambda(t_0) = dJ/ds_0``, the derivative of the cost in the initial state (the costate's
+meaning); with the reference and plant parameters appended to ``p`` the same integral gives
+their derivatives (:meth:`ctpg.solve.gradients.AbstractGradientMethod.scenario_value_and_grad`).
 
 The ways to get ``s(t)`` and ``mu = int (...) dt`` during the backward solve:
 
@@ -227,7 +230,7 @@ def forward_grid_backward(
     where ``F_s`` is not smooth but the state is (e.g. ``|alpha|`` in a gain
     schedule, where the forward solve takes no finer steps).
 
-    Returns ``(int (L_p + lambda^T F_p) dt, ok, (accepted, rejected))``.
+    Returns ``(int (L_p + lambda^T F_p) dt, lambda(t_0), ok, (accepted, rejected))``.
     ``t_start`` is ``t_f`` or the cut-off time of a scenario stopped early (both
     the end of the forward grid); ``t_start == t_0`` means no backward pass.
     """
@@ -292,7 +295,7 @@ def forward_grid_backward(
                           control_state=control_state, accepted=zero, rejected=zero, failed=jnp.zeros((), bool))
     out = jax.lax.while_loop(lambda c: (c.k >= 0) & ~c.failed, body, init)
     ok = ~out.failed & jnp.all(jnp.isfinite(out.lam)) & jnp.all(jnp.isfinite(out.mu))
-    return out.mu, ok, (out.accepted, out.rejected)
+    return out.mu, out.lam, ok, (out.accepted, out.rejected)
 
 
 def interpolating_backward(
@@ -309,14 +312,14 @@ def interpolating_backward(
 ) -> tuple[Array, Array, tuple[Array, Array]]:
     """Algorithm 1's backward pass on the dense forward solution ``fwd``.
 
-    Returns ``(int (L_p + lambda^T F_p) dt, ok, (accepted, rejected))``.
+    Returns ``(int (L_p + lambda^T F_p) dt, lambda(t_0), ok, (accepted, rejected))``.
     ``mu="steps"``: ``lambda`` solved (dense), ``mu`` by :func:`step_quadrature`;
     ``mu="ode"``: ``w = [lambda; mu]`` solved together.
     """
     n_s = problem.n_s
     if mu == "steps":
         bwd = costate_backward(problem, fwd, p, r, theta, t_start, rtol, atol, phi_weight)
-        return step_quadrature(problem, fwd, bwd, p, r, theta), succeeded(bwd), _stats(bwd)
+        return step_quadrature(problem, fwd, bwd, p, r, theta), bwd.ys[-1], succeeded(bwd), _stats(bwd)
     # mu == "ode" (the values are checked by ctpg.solve.gradients.Interpolating)
 
     def field(t: Array, w: tuple[Array, Array], args: object) -> tuple[Array, Array]:
@@ -328,8 +331,7 @@ def interpolating_backward(
     sf = fwd.ys[-1][:n_s]
     w_f = (terminal_costate(problem, sf, r, phi_weight), jnp.zeros_like(p))
     sol = _backward_solve(problem, field, w_f, t_start, rtol, atol, norm=lambda w: optx.rms_norm(w[0]))
-    mu0 = sol.ys[1][-1]
-    return mu0, succeeded(sol), _stats(sol)
+    return sol.ys[1][-1], sol.ys[0][-1], succeeded(sol), _stats(sol)
 
 
 def costate_backward(
@@ -383,7 +385,7 @@ def backsolve_backward(
     """Backsolve adjoint: ``w = [s; lambda; mu]`` from ``[s(t_f); phi_s; 0]`` down to ``t_0``.
 
     ``s' = F``, ``lambda' = -(lambda^T F_s + L_s)``, ``mu' = -(lambda^T F_p + L_p)``;
-    error control on ``s`` and ``lambda``. Returns ``(mu(t_0), s_back(t_0), ok, stats)``.
+    error control on ``s`` and ``lambda``. Returns ``(mu(t_0), lambda(t_0), s_back(t_0), ok, stats)``.
     """
 
     def field(t: Array, w: tuple[Array, Array, Array], args: object) -> tuple[Array, Array, Array]:
@@ -395,4 +397,4 @@ def backsolve_backward(
     sol = _backward_solve(
         problem, field, w_f, t_start, rtol, atol, norm=lambda w: optx.rms_norm((w[0], w[1]))
     )
-    return sol.ys[2][-1], sol.ys[0][-1], succeeded(sol), _stats(sol)
+    return sol.ys[2][-1], sol.ys[1][-1], sol.ys[0][-1], succeeded(sol), _stats(sol)

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Callable
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import diffrax as dfx
 import equinox as eqx
@@ -70,7 +70,7 @@ class AbstractGradientMethod(eqx.Module):
 
     Concrete methods define ``name`` (for reports), ``shardable`` (whether the
     ensemble may split the scenarios over several devices), :meth:`forward` (the
-    forward solve they differentiate) and :meth:`value_and_grad`.
+    forward solve they differentiate), :meth:`value_and_grad` and :meth:`scenario_value_and_grad`.
     """
 
     name: eqx.AbstractClassVar[str]
@@ -83,6 +83,14 @@ class AbstractGradientMethod(eqx.Module):
     @abc.abstractmethod
     def value_and_grad(self, problem: Problem, p: Array, x0: Array, r: Array, theta: Array) -> ScenarioResult:
         """Cost and gradient of one scenario."""
+
+    @abc.abstractmethod
+    def scenario_value_and_grad(self, problem: Problem, p: Array, x0: Array, r: Array, theta: Array) -> ScenarioGradient:
+        """Cost of one scenario and its derivatives in the scenario itself: ``dJ/dx_0``, ``dJ/dr``
+        and ``dJ/dtheta`` at fixed ``p`` (:class:`ScenarioGradient`; falsification,
+        :mod:`ctpg.signoff.falsify`). ``problem`` should be
+        :meth:`ctpg.model.problem.Problem.with_varying_theta`'s, so that ``theta`` is not folded in
+        as the training scenarios' shared constant."""
 
     def cost(self, problem: Problem, p: Array, x0: Array, r: Array, theta: Array) -> ScenarioResult:
         """Forward solve only; ``grad`` is zero."""
@@ -101,6 +109,8 @@ class AbstractAdjointMethod(AbstractGradientMethod):
     """A continuous adjoint: a backward solve with its own tolerances ``rtol``/``atol``
     (``None``: the problem's), after the problem's adaptive forward solve."""
 
+    #: Whether the backward pass needs the forward solve's dense output.
+    dense_forward: eqx.AbstractClassVar[bool]
     rtol: float | None = eqx.field(default=None, static=True)
     atol: float | None = eqx.field(default=None, static=True)
 
@@ -111,6 +121,87 @@ class AbstractAdjointMethod(AbstractGradientMethod):
 
     def forward(self, problem: Problem, p: Array, x0: Array, r: Array, theta: Array, dense: bool = False) -> dfx.Solution:
         return solve_forward(problem, p, x0, r, theta, dense=dense)
+
+    @abc.abstractmethod
+    def backward(self, problem: Problem, fwd: dfx.Solution, p: Array, x0: Array, r: Array, theta: Array, t_start: Array,
+                 phi_weight: Array) -> tuple[Array, Array, Array, tuple[Array, Array], Array | None]:
+        """The backward pass from ``t_start``: ``(int (L_p + lambda^T F_p) dt, lambda(t_0), ok,
+        (accepted, rejected), x0_error or None)`` (:mod:`ctpg.solve.costate`)."""
+
+    def _solve(self, problem: Problem, p: Array, x0: Array, r: Array, theta: Array, backward_problem: Any, q: Array
+               ) -> tuple[Array, Array, Array, dfx.Solution, Array, tuple[Array, Array], Array | None, Array]:
+        fwd = self.forward(problem, p, x0, r, theta, dense=self.dense_forward)
+        J, status = final_cost(problem, fwd, r), status_of(fwd)
+        t_start, phi_w = _backward_start(problem, status, fwd, p.dtype)
+        g, lam0, ok, stats, err = self.backward(backward_problem, fwd, q, x0, r, theta, t_start, phi_w)
+        if err is not None:
+            err = jnp.where(status == OK, err, jnp.zeros_like(err))
+        status = jnp.where((status == OK) & ~ok, BACKWARD_FAILED, status)
+        return J, g, lam0, fwd, status, stats, err, phi_w
+
+    def value_and_grad(self, problem: Problem, p: Array, x0: Array, r: Array, theta: Array) -> ScenarioResult:
+        J, g, _, fwd, status, stats, err, _ = self._solve(problem, p, x0, r, theta, problem, p)
+        return finalise(problem, J, g, status, fwd, stats, x0_error=err)
+
+    def scenario_value_and_grad(self, problem: Problem, p: Array, x0: Array, r: Array, theta: Array) -> ScenarioGradient:
+        """The backward pass with ``q = [p; r; theta]`` in place of ``p`` (:class:`_ScenarioView`):
+        eq. (7)'s integral then also gives ``int (L_r + lambda^T F_r) dt`` and the same for
+        ``theta``; with ``lambda(t_0) = dJ/ds_0`` through ``s_0 = [x_0; x_c0(r)]`` and the terminal
+        cost's ``phi_r``::
+
+            dJ/dx_0 = (ds_0/dx_0)^T lambda(t_0)
+            dJ/dr   = (ds_0/dr)^T lambda(t_0) + phi_r + int (L_r + lambda^T F_r) dt
+            dJ/dtheta = int (L_theta + lambda^T F_theta) dt
+        """
+        n_p, n_r = p.size, r.size
+        q = jnp.concatenate([p, r, theta])
+        J, g, lam0, fwd, status, stats, _, phi_w = self._solve(problem, p, x0, r, theta, _ScenarioView(problem, n_p, n_r), q)
+        _, s0_vjp = jax.vjp(problem.s0, x0, r)
+        d_x0, d_r0 = s0_vjp(lam0)
+        d_phi = phi_w * jax.grad(problem.terminal, argnums=1)(fwd.ys[-1][: problem.n_s], r)
+        d_r = g[n_p : n_p + n_r] + d_r0 + d_phi
+        return _scenario_gradient(problem, J, d_x0, d_r, g[n_p + n_r :], status, fwd, stats)
+
+
+class _ScenarioView:
+    """``problem`` whose ``closed_loop`` takes ``q = [p; r; theta]`` in place of ``p`` (and ignores
+    its own ``r``, ``theta`` arguments), so that a backward pass written for ``dJ/dp`` gives the
+    derivatives in ``r`` and ``theta`` too; everything else is the problem's."""
+
+    def __init__(self, problem: Problem, n_p: int, n_r: int):
+        self._problem, self._n_p, self._n_r = problem, n_p, n_r
+
+    def closed_loop(self, t: Array, s: Array, q: Array, r: Array, theta: Array) -> tuple[Array, Array]:
+        a, b = self._n_p, self._n_p + self._n_r
+        return self._problem.closed_loop(t, s, q[:a], q[a:b], q[b:])
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._problem, name)
+
+
+class ScenarioGradient(eqx.Module):
+    """One scenario's cost and its derivatives in the scenario at fixed ``p``
+    (:meth:`AbstractGradientMethod.scenario_value_and_grad`): ``cost`` as in
+    :class:`ctpg.solve.forward.ScenarioResult` (``problem.failure_cost`` where ``status`` is not OK,
+    derivatives then zero, or the partial ones under ``failure_gradient = "partial"``), ``x0``,
+    ``r``, ``theta`` the derivatives, ``raw_cost`` the unpenalised value, ``t_end`` where the
+    solve ended."""
+
+    cost: Array
+    raw_cost: Array
+    status: Array
+    t_end: Array
+    x0: Array
+    r: Array
+    theta: Array
+
+
+def _scenario_gradient(problem: Problem, J: Array, d_x0: Array, d_r: Array, d_theta: Array, status: Array,
+                       fwd: dfx.Solution, stats: tuple[Array, Array] | None = None) -> ScenarioGradient:
+    """The failure policy of :func:`ctpg.solve.forward.finalise` applied to ``[dJ/dx_0; dJ/dr; dJ/dtheta]``."""
+    res = finalise(problem, J, jnp.concatenate([d_x0, d_r, d_theta]), status, fwd, stats)
+    a, b = d_x0.size, d_x0.size + d_r.size
+    return ScenarioGradient(res.cost, res.raw_cost, res.status, res.t_end, res.grad[:a], res.grad[a:b], res.grad[b:])
 
 
 def _backward_start(problem: Problem, status: Array, fwd: dfx.Solution, dtype: jnp.dtype) -> tuple[Array, Array]:
@@ -148,6 +239,7 @@ class Interpolating(AbstractAdjointMethod):
 
     name: ClassVar[str] = "interpolating"
     shardable: ClassVar[bool] = True
+    dense_forward: ClassVar[bool] = True
     mu: str = eqx.field(default="steps", static=True)
     grid: str = eqx.field(default="forward", static=True)
 
@@ -157,17 +249,14 @@ class Interpolating(AbstractAdjointMethod):
         require(self.grid == "adaptive" or self.mu == "steps", ValueError, "Interpolating", "mu",
                 "'ode' applies to grid='adaptive' only", self.mu)
 
-    def value_and_grad(self, problem: Problem, p: Array, x0: Array, r: Array, theta: Array) -> ScenarioResult:
-        fwd = self.forward(problem, p, x0, r, theta, dense=True)
-        J, status = final_cost(problem, fwd, r), status_of(fwd)
-        t_start, phi_w = _backward_start(problem, status, fwd, p.dtype)
+    def backward(self, problem: Problem, fwd: dfx.Solution, p: Array, x0: Array, r: Array, theta: Array, t_start: Array,
+                 phi_weight: Array) -> tuple[Array, Array, Array, tuple[Array, Array], Array | None]:
         tol = _tolerances(problem, self.rtol, self.atol)
         if self.grid == "forward":
-            g, ok, stats = forward_grid_backward(problem, fwd, p, r, theta, t_start, *tol, phi_weight=phi_w)
+            g, lam0, ok, stats = forward_grid_backward(problem, fwd, p, r, theta, t_start, *tol, phi_weight=phi_weight)
         else:
-            g, ok, stats = interpolating_backward(problem, fwd, p, r, theta, t_start, *tol, mu=self.mu, phi_weight=phi_w)
-        status = jnp.where((status == OK) & ~ok, BACKWARD_FAILED, status)
-        return finalise(problem, J, g, status, fwd, stats)
+            g, lam0, ok, stats = interpolating_backward(problem, fwd, p, r, theta, t_start, *tol, mu=self.mu, phi_weight=phi_weight)
+        return g, lam0, ok, stats, None
 
 
 class Quadrature(AbstractAdjointMethod):
@@ -176,18 +265,15 @@ class Quadrature(AbstractAdjointMethod):
 
     name: ClassVar[str] = "quadrature"
     shardable: ClassVar[bool] = True
+    dense_forward: ClassVar[bool] = True
 
-    def value_and_grad(self, problem: Problem, p: Array, x0: Array, r: Array, theta: Array) -> ScenarioResult:
-        fwd = self.forward(problem, p, x0, r, theta, dense=True)
-        J, status = final_cost(problem, fwd, r), status_of(fwd)
+    def backward(self, problem: Problem, fwd: dfx.Solution, p: Array, x0: Array, r: Array, theta: Array, t_start: Array,
+                 phi_weight: Array) -> tuple[Array, Array, Array, tuple[Array, Array], Array | None]:
         tol = _tolerances(problem, self.rtol, self.atol)
-        t_start, phi_w = _backward_start(problem, status, fwd, p.dtype)
-        bwd = costate_backward(problem, fwd, p, r, theta, t_start, *tol, phi_weight=phi_w)
+        bwd = costate_backward(problem, fwd, p, r, theta, t_start, *tol, phi_weight=phi_weight)
         g, ok_q, (acc_q, rej_q) = gradient_quadrature(problem, fwd, bwd, p, r, theta, t_start, *tol)
-        ok = succeeded(bwd) & ok_q
         stats = (bwd.stats["num_accepted_steps"] + acc_q, bwd.stats["num_rejected_steps"] + rej_q)
-        status = jnp.where((status == OK) & ~ok, BACKWARD_FAILED, status)
-        return finalise(problem, J, g, status, fwd, stats)
+        return g, bwd.ys[-1], succeeded(bwd) & ok_q, stats, None
 
 
 class Backsolve(AbstractAdjointMethod):
@@ -199,19 +285,16 @@ class Backsolve(AbstractAdjointMethod):
 
     name: ClassVar[str] = "backsolve"
     shardable: ClassVar[bool] = True
+    dense_forward: ClassVar[bool] = False
 
-    def value_and_grad(self, problem: Problem, p: Array, x0: Array, r: Array, theta: Array) -> ScenarioResult:
-        fwd = self.forward(problem, p, x0, r, theta)
-        J, status = final_cost(problem, fwd, r), status_of(fwd)
+    def backward(self, problem: Problem, fwd: dfx.Solution, p: Array, x0: Array, r: Array, theta: Array, t_start: Array,
+                 phi_weight: Array) -> tuple[Array, Array, Array, tuple[Array, Array], Array | None]:
         s0 = problem.s0(x0, r)
-        t_start, phi_w = _backward_start(problem, status, fwd, p.dtype)
-        g, s_back, ok, stats = backsolve_backward(
-            problem, fwd.ys[-1][: problem.n_s], p, r, theta, t_start, *_tolerances(problem, self.rtol, self.atol), phi_weight=phi_w
-        )
+        g, lam0, s_back, ok, stats = backsolve_backward(
+            problem, fwd.ys[-1][: problem.n_s], p, r, theta, t_start, *_tolerances(problem, self.rtol, self.atol),
+            phi_weight=phi_weight)
         err = jnp.max(jnp.abs(s_back - s0)) / jnp.maximum(1.0, jnp.max(jnp.abs(s0)))
-        err = jnp.where(status == OK, err, jnp.zeros_like(err))
-        status = jnp.where((status == OK) & ~ok, BACKWARD_FAILED, status)
-        return finalise(problem, J, g, status, fwd, stats, x0_error=err)
+        return g, lam0, ok, stats, err
 
 
 def _backpropagated(method: AbstractGradientMethod, problem: Problem, p: Array, x0: Array, r: Array, theta: Array) -> ScenarioResult:
@@ -223,6 +306,18 @@ def _backpropagated(method: AbstractGradientMethod, problem: Problem, p: Array, 
 
     (cost, fwd), g = jax.value_and_grad(J, has_aux=True)(p)
     return finalise(problem, cost, g, status_of(fwd), fwd)
+
+
+def _backpropagated_scenario(method: AbstractGradientMethod, problem: Problem, p: Array, x0: Array, r: Array,
+                             theta: Array) -> ScenarioGradient:
+    """Cost and its derivatives in ``(x0, r, theta)`` by reverse-mode differentiation of ``method.forward``."""
+
+    def J(x0_: Array, r_: Array, theta_: Array) -> tuple[Array, dfx.Solution]:
+        sol = method.forward(problem, p, x0_, r_, theta_)
+        return final_cost(problem, sol, r_), sol
+
+    (cost, fwd), (gx, gr, gt) = jax.value_and_grad(J, argnums=(0, 1, 2), has_aux=True)(x0, r, theta)
+    return _scenario_gradient(problem, cost, gx, gr, gt, status_of(fwd), fwd)
 
 
 class Direct(AbstractGradientMethod):
@@ -238,6 +333,9 @@ class Direct(AbstractGradientMethod):
 
     def value_and_grad(self, problem: Problem, p: Array, x0: Array, r: Array, theta: Array) -> ScenarioResult:
         return _backpropagated(self, problem, p, x0, r, theta)
+
+    def scenario_value_and_grad(self, problem: Problem, p: Array, x0: Array, r: Array, theta: Array) -> ScenarioGradient:
+        return _backpropagated_scenario(self, problem, p, x0, r, theta)
 
 
 class Euler(AbstractGradientMethod):
@@ -258,6 +356,9 @@ class Euler(AbstractGradientMethod):
 
     def value_and_grad(self, problem: Problem, p: Array, x0: Array, r: Array, theta: Array) -> ScenarioResult:
         return _backpropagated(self, problem, p, x0, r, theta)
+
+    def scenario_value_and_grad(self, problem: Problem, p: Array, x0: Array, r: Array, theta: Array) -> ScenarioGradient:
+        return _backpropagated_scenario(self, problem, p, x0, r, theta)
 
 
 def scenario_cost(problem: Problem, method: AbstractGradientMethod) -> Callable[[Array, Array, Array, Array], Array]:

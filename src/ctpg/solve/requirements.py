@@ -14,7 +14,7 @@ transfer from a disturbance added at input ``k`` to that input::
 
 The disk margin of skew ``sigma`` is ``alpha = 1 / max_w |S_k(jw) + (sigma - 1) / 2|`` (Seiler et al.
 2020; ``control.disk_margins``). The peak is found on a logarithmic frequency grid and refined by a
-golden-section search in ``log w`` around the grid's best point; its gradient is that of
+golden-section search in ``log w`` around each of the grid's local maxima; its gradient is that of
 ``|F(jw*)|`` at the refined peak frequency ``w*`` (held constant: the envelope theorem, as the peak
 is a maximum over ``w``). The eigenvalues are taken on the host (SciPy) from ``A_cl`` and its
 derivative in ``p`` (JAX, forward mode), with the derivative of a simple eigenvalue from its left
@@ -70,20 +70,33 @@ def _responses(A: np.ndarray, b: np.ndarray, c: np.ndarray, w: np.ndarray) -> tu
     return x, x @ c + 1.0
 
 
-def peak(A: np.ndarray, b: np.ndarray, c: np.ndarray, offset: float) -> tuple[float, float]:
-    """``(max_w |S(jw) + offset|, w*)``: the grid's best point refined by golden-section search in ``log w``."""
+def _peaks(A: np.ndarray, b: np.ndarray, c: np.ndarray, offset: float) -> list[tuple[float, float]]:
+    """``[(|S(jw_k) + offset|, w_k)]`` at every local maximum of the grid, each refined by
+    golden-section search in ``log w`` between its grid neighbours, highest first."""
     if A.shape[0] == 0:
-        return abs(1.0 + offset), 0.0
+        return [(abs(1.0 + offset), 0.0)]
     f = lambda lw: float(np.abs(_responses(A, b, c, np.exp(np.atleast_1d(lw)))[1][0] + offset))
     vals = np.abs(_responses(A, b, c, OMEGA)[1] + offset)
-    i = int(np.argmax(vals))
-    lo, hi = np.log(OMEGA[max(i - 1, 0)]), np.log(OMEGA[min(i + 1, len(OMEGA) - 1)])
+    padded = np.concatenate([[-np.inf], vals, [-np.inf]])
+    tops = np.nonzero((padded[1:-1] >= padded[:-2]) & (padded[1:-1] >= padded[2:]))[0]
     g = (np.sqrt(5.0) - 1.0) / 2.0
-    for _ in range(REFINE_STEPS):
-        x1, x2 = hi - g * (hi - lo), lo + g * (hi - lo)
-        lo, hi = (lo, x2) if f(x1) >= f(x2) else (x1, hi)
-    lw = 0.5 * (lo + hi)
-    return (f(lw), float(np.exp(lw))) if f(lw) >= vals[i] else (float(vals[i]), float(OMEGA[i]))
+    out = []
+    for i in tops:
+        lo, hi = np.log(OMEGA[max(i - 1, 0)]), np.log(OMEGA[min(i + 1, len(OMEGA) - 1)])
+        for _ in range(REFINE_STEPS):
+            x1, x2 = hi - g * (hi - lo), lo + g * (hi - lo)
+            lo, hi = (lo, x2) if f(x1) >= f(x2) else (x1, hi)
+        lw = 0.5 * (lo + hi)
+        out.append((f(lw), float(np.exp(lw))) if f(lw) >= vals[i] else (float(vals[i]), float(OMEGA[i])))
+    return sorted(out, reverse=True)
+
+
+def peak(A: np.ndarray, b: np.ndarray, c: np.ndarray, offset: float) -> tuple[float, float]:
+    """``(max_w |S(jw) + offset|, w*)``: the highest of :func:`_peaks`. Refining only the grid's best
+    point would miss a sharp resonance that falls between grid points while another peak is higher
+    on the grid, and the measure would jump when the grid's best point changes (seen at unstable
+    missile points, ``docs/run-notes.md``)."""
+    return _peaks(A, b, c, offset)[0]
 
 
 def _disk(A: np.ndarray, b: np.ndarray, c: np.ndarray, dA: np.ndarray, db: np.ndarray, dc: np.ndarray,
