@@ -584,6 +584,33 @@ def _check_disk(folder: Path, n: int, values_per_row: int) -> None:
                               "(the summary, report and figures need O(chunk + validation.keep) memory for any number)")
 
 
+def source_controller(job: str, source: str, *, case: str | None, config: str | None, gains: Sequence[float] | None,
+                      params: str | None) -> tuple[Controller, ExperimentConfig, dict[str, Any], Path]:
+    """``(controller, config, [validation] table, default output folder)`` of ``ctpg validate`` and
+    ``ctpg falsify``'s source: a run directory (its own policy) or a problem (with ``case``,
+    ``config``, ``gains`` or ``params``)."""
+    src = Path(source)
+    if src.is_dir() and (src / "config.toml").exists():
+        if gains is not None or params is not None or case is not None:
+            raise ValidationError(f"{job} RUN_DIR takes the run's own policy: --gains, --params and --case are for a PROBLEM")
+        first, cfg = run_controller(src)
+        return first, cfg, validation_table(config, only=True), src / ("validation" if job == "validate" else "falsification")
+    cfg = cfgmod.load(source, case, config, ignore=("validation",))
+    first = problem_controller(cfg, source, case=case, config=config, gains=gains, params=params)
+    return first, cfg, validation_table(config), Path("validation" if job == "validate" else "falsification")
+
+
+def replayable(c: Controller, out_dir: Path) -> Controller:
+    """``c``, with its parameters written to ``out_dir`` when it has no file a replay line can name."""
+    if c.replay.has_policy_file:
+        return c
+    path = out_dir / f"params_{_slug(c.label)}.npy"
+    buf = io.BytesIO()
+    np.save(buf, np.asarray(c.p, float))
+    atomic_write_bytes(path, buf.getvalue())
+    return dataclasses.replace(c, replay=dataclasses.replace(c.replay, params=str(path)))
+
+
 def validate_job(source: str, *, samples: int, seed: int, case: str | None = None, config: str | None = None,
         gains: Sequence[float] | None = None, params: str | None = None, compare: Sequence[str] = (),
         with_initial: bool = False, out: str | Path | None = None, progress: bool = True, figures_on: bool = True,
@@ -598,18 +625,7 @@ def validate_job(source: str, *, samples: int, seed: int, case: str | None = Non
     ``KeyboardInterrupt``."""
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:  # before anything is written
         raise invalid(ValidationError, "validate", "samples", "must be a positive integer", samples)
-    src = Path(source)
-    if src.is_dir() and (src / "config.toml").exists():
-        if gains is not None or params is not None or case is not None:
-            raise ValidationError("validate RUN_DIR takes the run's own policy: --gains, --params and --case are for a PROBLEM")
-        first, cfg = run_controller(src)
-        table = validation_table(config, only=True)
-        default_out = src / "validation"
-    else:
-        cfg = cfgmod.load(source, case, config, ignore=("validation",))
-        first = problem_controller(cfg, source, case=case, config=config, gains=gains, params=params)
-        table = validation_table(config)
-        default_out = Path("validation")
+    first, cfg, table, default_out = source_controller("validate", source, case=case, config=config, gains=gains, params=params)
     if label:
         first = dataclasses.replace(first, label=label)
     settings = settings_for(first.problem, cfg.experiment.problem, table)
@@ -625,13 +641,7 @@ def validate_job(source: str, *, samples: int, seed: int, case: str | None = Non
             controllers[i] = dataclasses.replace(c, label=f"{c.label}-{i}")
     out_dir = Path(out) if out is not None else default_out
     out_dir.mkdir(parents=True, exist_ok=True)
-    for i, c in enumerate(controllers):  # replayable: a policy without a file gets one
-        if not c.replay.has_policy_file:
-            path = out_dir / f"params_{_slug(c.label)}.npy"
-            buf = io.BytesIO()
-            np.save(buf, np.asarray(c.p, float))
-            atomic_write_bytes(path, buf.getvalue())
-            controllers[i] = dataclasses.replace(c, replay=dataclasses.replace(c.replay, params=str(path)))
+    controllers = [replayable(c, out_dir) for c in controllers]
     primary = distributed.is_primary()
     show = progress and primary
     if samples_csv and primary:
@@ -667,3 +677,42 @@ def validate_job(source: str, *, samples: int, seed: int, case: str | None = Non
         _log(f"validate: interrupted after {result.n} of {samples} scenarios; {out_dir} holds the outputs of those")
         raise KeyboardInterrupt
     return [s.to_json() for s in result.summaries]
+
+
+# --------------------------------------------------------------------- falsify
+def falsify_job(source: str, *, budget: int, seed: int = 0, case: str | None = None, config: str | None = None,
+                gains: Sequence[float] | None = None, params: str | None = None, out: str | Path | None = None,
+                progress: bool = True, figures_on: bool = True, command: str = "", baseline: bool = True) -> dict[str, Any]:
+    """``ctpg falsify``: search the uncertainty model of ``ctpg validate`` (the system's, or the
+    ``[validation]`` table of ``config``) for the worst scenarios of the source's controller with the
+    adjoint (:func:`ctpg.signoff.falsify.falsify`) and, with ``baseline``, by Monte-Carlo sampling
+    at the same budget and seed; writes ``report.md``, ``worst.csv``, ``falsification.json`` and
+    the figure into ``out`` (default ``RUN_DIR/falsification`` or ``./falsification``). Returns
+    ``{"searches": [...]}`` (each :meth:`ctpg.signoff.falsify.Falsification.to_json`) and ``files``."""
+    from ctpg.reporting.falsification import write_falsification
+    from ctpg.signoff.falsify import falsify, sample_search
+
+    if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:  # before anything is written
+        raise invalid(ValidationError, "falsify", "budget", "must be a positive integer", budget)
+    ctrl, cfg, table, default_out = source_controller("falsify", source, case=case, config=config, gains=gains, params=params)
+    settings = settings_for(ctrl.problem, cfg.experiment.problem, table)
+    out_dir = Path(out) if out is not None else default_out
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ctrl = replayable(ctrl, out_dir)
+    results = []
+    searches = [("adjoint", falsify)] + ([("sampling", sample_search)] if baseline else [])
+    for name, search in searches:
+        bar = progress_bar(budget, unit="scenario", desc=f"falsify ({name})", enabled=progress and distributed.is_primary())
+
+        def on_evaluation(done: int, best: float, bar: Any = bar) -> None:
+            interrupts.check()
+            bar.update(done - bar.n)
+            bar.set_postfix_str(f"worst cost {best:.4g}")
+
+        try:
+            results.append(search(ctrl.problem, ctrl.p, ranges=settings, budget=budget, seed=seed, replay=ctrl.replay,
+                                  on_evaluation=on_evaluation))
+        finally:
+            bar.close()
+    files = write_falsification(results, out_dir, figures_on=figures_on, command=command, title=ctrl.label)
+    return {"searches": [r.to_json() for r in results], "files": [str(f) for f in files]}

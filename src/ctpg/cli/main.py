@@ -212,6 +212,25 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_falsify(args: argparse.Namespace) -> int:
+    from ctpg.cli import jobs
+
+    command = "ctpg " + " ".join(args.argv)
+    res = jobs.falsify_job(args.source, budget=args.budget, seed=args.seed, case=args.case, config=args.config,
+                           gains=args.gains, params=args.params, out=args.out, progress=not args.no_progress,
+                           figures_on=not args.no_figures, command=command, baseline=not args.no_baseline)
+    if args.json:
+        _print_json(res)
+        return 0
+    for r in res["searches"]:
+        first = f", first at evaluation {r['first_failure']}" if r["first_failure"] is not None else ""
+        print(f"{r['search']}: {r['evaluations']} evaluations, {r['failures']} failed{first}, worst cost {r['best_cost']:.6g}")
+        if r["worst"] and r["worst"][0]["replay"]:
+            print(f"  worst: {r['worst'][0]['replay']}")
+    print(f"outputs: {Path(res['files'][0]).parent}")
+    return 0
+
+
 def cmd_validate(args: argparse.Namespace) -> int:
     from ctpg.cli import jobs
 
@@ -391,6 +410,25 @@ def parser() -> argparse.ArgumentParser:
                    help="leave out samples.csv (one row per scenario); for samples beyond what the disk holds")
     distributed.add_options(p)
     p.set_defaults(func=cmd_validate)
+
+    p = sub.add_parser("falsify", help="search the uncertainty model for failing and worst scenarios with the adjoint's "
+                       "gradient, beside Monte-Carlo sampling at the same budget")
+    p.add_argument("source", metavar="RUN_DIR|PROBLEM", help="a run directory, or a problem (with --gains/--params; "
+                   "neither: its initial, untrained policy)")
+    p.add_argument("--budget", type=int, required=True, metavar="N", help="single-scenario evaluations per search (never exceeded)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the initial samples (default 0)")
+    p.add_argument("--case", help="a built-in problem's preset (PROBLEM only)")
+    p.add_argument("--config", metavar="FILE", help="TOML: a [validation] table (its ranges are the search space) and, "
+                   "for a PROBLEM, the problem's config as other commands take it")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--gains", type=_numbers, metavar="K1,K2,...", help="constant gains (PROBLEM only)")
+    g.add_argument("--params", metavar="FILE", help=".npy/.json parameters or a run directory (PROBLEM only)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/falsification or ./falsification)")
+    p.add_argument("--no-baseline", action="store_true", help="skip the Monte-Carlo search at the same budget")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-figures", action="store_true", help="skip the figure")
+    p.set_defaults(func=cmd_falsify)
 
     p = sub.add_parser("reproduce", help="train every case of a built-in problem (the paper's three) and write table.md")
     p.add_argument("problem", nargs="?", default=DEFAULT, metavar="PROBLEM", help=f"a built-in problem (default: {DEFAULT})")

@@ -128,7 +128,7 @@ def default_settings(problem: Problem) -> ValidationSettings:
 
 
 # ----------------------------------------------------------------- sampling
-def _roles(problem: Problem, names: Sequence[str], what: str) -> dict[str, tuple[str, int]]:
+def roles(problem: Problem, names: Sequence[str], what: str) -> dict[str, tuple[str, int]]:
     """``name -> (role, index)`` with role ``label``, ``param``, ``x`` or ``r``; unknown names refused."""
     sc, params = problem.scenarios, problem.parameters.names
     n_r = sc.r.shape[1]
@@ -153,7 +153,7 @@ def _roles(problem: Problem, names: Sequence[str], what: str) -> dict[str, tuple
 
 def point_builder(problem: Problem, names: Sequence[str], what: str = "validation.ranges") -> Callable[..., Any]:
     """``build(point) -> (x0, r)`` for points over ``names`` (see the module docstring)."""
-    roles = _roles(problem, names, what)
+    role_of = roles(problem, names, what)
     sc = problem.scenarios
     labels = [k for k in sc.labels if k not in problem.parameters.names] if sc.build is not None else []
     held = {k: float(np.median(sc.labels[k])) for k in labels}
@@ -164,7 +164,7 @@ def point_builder(problem: Problem, names: Sequence[str], what: str = "validatio
         else:
             x0, r = sc.x0[0], sc.r[0]
         x0, r = [float(v) for v in x0], [float(v) for v in np.ravel(r)]
-        for name, (role, i) in roles.items():
+        for name, (role, i) in role_of.items():
             if role == "x":
                 x0[i] = float(point[name])
             elif role == "r":
@@ -177,8 +177,8 @@ def point_builder(problem: Problem, names: Sequence[str], what: str = "validatio
 def scenarios_at(problem: Problem, points: Mapping[str, np.ndarray], what: str = "validation.ranges") -> Scenarios:
     """The scenarios of ``problem`` at the given points (name -> ``(N,)`` values)."""
     names = list(points)
-    roles = _roles(problem, names, what)
-    params = {k: np.asarray(v, float) for k, v in points.items() if roles[k][0] == "param"}
+    role_of = roles(problem, names, what)
+    params = {k: np.asarray(v, float) for k, v in points.items() if role_of[k][0] == "param"}
     problem.parameters.check(params, what)
     build = point_builder(problem, names, what)
     cols = {k: np.atleast_1d(np.asarray(v, float)) for k, v in points.items()}
@@ -196,8 +196,8 @@ def sample(problem: Problem, settings: ValidationSettings, n: int, seed: int, st
     if not settings.ranges:
         raise ValidationError("validation.ranges: no uncertainty model (give [validation.ranges] name = [low, high])")
     names = list(settings.ranges)
-    roles = _roles(problem, names, "validation.ranges")
-    params = tuple(k for k in names if roles[k][0] == "param")
+    role_of = roles(problem, names, "validation.ranges")
+    params = tuple(k for k in names if role_of[k][0] == "param")
     for end in (0, 1):
         problem.parameters.check({k: settings.bounds[k][end] for k in params}, "validation.ranges")
     return Scenarios.sample(int(n), settings.bounds, point_builder(problem, names), int(seed), params=params,

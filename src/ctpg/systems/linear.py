@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from typing import Any, ClassVar
 
 import jax
 import jax.numpy as jnp
@@ -23,7 +23,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from ctpg.model.policies import Bounded, Constant, Linear
-from ctpg.model.problem import Cost, L2Regulariser, Problem, SolverSettings, StateBounds
+from ctpg.model.problem import Cost, L2Regulariser, PlantParameters, Problem, SolverSettings, StateBounds
 from ctpg.model.scenarios import Scenarios
 from ctpg.model.structures import FunctionStructure, StaticFeedback
 
@@ -126,3 +126,59 @@ def lag_problem(k0: float = 1.0, requirements: tuple[Any, ...] = ()) -> Problem:
                    cost=Cost(running=lambda t, x, xc, y, u, r: (x[0] - r[0]) ** 2 + 1e-3 * u[0] ** 2),
                    scenarios=Scenarios(np.zeros((1, 3)), np.ones((1, 1))), t_span=(0.0, 30.0),
                    solver=SolverSettings(rtol=1e-8, atol=1e-10), requirements=tuple(requirements))
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ResonancePlant:
+    """A lightly damped oscillator driven at the frequency ``w`` (a plant parameter): state
+    ``z = [x, v, s, c]`` with ``x' = v``, ``v' = -k x - c_d v + u + s`` and the exosystem
+    ``s' = w c``, ``c' = -w s`` (from ``s = 0, c = 1``: ``s(t) = sin(w t)``); output ``y = z``."""
+
+    k: float = 1.0
+    c_d: float = 0.06
+    parameters: ClassVar[PlantParameters] = PlantParameters(("w",), (1.0,), lower=(0.0,))
+
+    n_x: ClassVar[int] = 4
+    n_u: ClassVar[int] = 1
+
+    def dynamics(self, t: Array, z: Array, u: Array, theta: Array) -> Array:
+        x, v, s, c = z
+        w = theta[0]
+        return jnp.stack([v, -self.k * x - self.c_d * v + u[0] + s, w * c, -w * s])
+
+    def output(self, t: Array, z: Array, theta: Array) -> Array:
+        return z
+
+
+#: The resonance problem's fixed feedback ``u = W z`` (position feedback only: the closed loop's
+#: natural frequency is ``sqrt(k + 1) = 1.414`` rad/s, its damping ratio 0.021).
+RESONANCE_W = np.array([[-1.0, 0.0, 0.0, 0.0]])
+#: Its horizon (s).
+RESONANCE_T = 20.0
+
+
+def resonance_problem(T: float = RESONANCE_T) -> Problem:
+    """The falsification problem with a known answer (``tests/test_falsify.py``): the cost
+    ``int_0^T x^2 dt`` of :class:`ResonancePlant` under ``u = W z`` (:data:`RESONANCE_W`), from rest,
+    as a function of the forcing frequency ``w`` (the plant parameter). Its maximum over
+    ``0.5 <= w <= 3`` is interior, near the closed loop's resonance, and
+    :func:`resonance_cost` gives it exactly."""
+    plant = ResonancePlant()
+    z0 = np.array([[0.0, 0.0, 0.0, 1.0]])
+    return Problem(plant=plant, structure=StaticFeedback(n_gains=1), policy=Linear(jnp.asarray(RESONANCE_W)),
+                   cost=Cost(lambda t, x, xc, y, u, r: x[0] ** 2), scenarios=Scenarios(z0, np.zeros((1, 1))),
+                   t_span=(0.0, T), solver=SolverSettings(rtol=1e-9, atol=1e-11), valid=StateBounds((-1e6,) * 4, (1e6,) * 4))
+
+
+def resonance_cost(w: float, T: float = RESONANCE_T) -> float:
+    """``int_0^T x^2 dt`` of :func:`resonance_problem` at the frequency ``w``, in closed form: with
+    ``z' = M z`` and ``Q = e_1 e_1^T``, ``int_0^T e^{M^T t} Q e^{M t} dt = F^T G`` from
+    ``expm([[-M^T, Q], [0, M]] T) = [[., G], [0, F]]`` (Van Loan 1978)."""
+    plant = ResonancePlant()
+    A = np.array([[0.0, 1.0, 0.0, 0.0], [-plant.k, -plant.c_d, 1.0, 0.0], [0.0, 0.0, 0.0, w], [0.0, 0.0, -w, 0.0]])
+    M = A + np.array([[0.0], [1.0], [0.0], [0.0]]) @ RESONANCE_W
+    Q = np.zeros((4, 4))
+    Q[0, 0] = 1.0
+    E = sla.expm(np.block([[-M.T, Q], [np.zeros((4, 4)), M]]) * T)
+    z0 = np.array([0.0, 0.0, 0.0, 1.0])
+    return float(z0 @ (E[4:, 4:].T @ E[:4, 4:]) @ z0)
