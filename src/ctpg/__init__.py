@@ -11,7 +11,8 @@ imports point down the layers only: :mod:`ctpg.model` (what a user writes) <
 :mod:`ctpg.runs` (run directories, config, built-in systems) < :mod:`ctpg.cli`; the plants in
 :mod:`ctpg.systems` use model, solve and signoff only. ``import ctpg`` loads the first three
 alone: no plotting, progress bar, file or command-line module. The run-directory names
-(:func:`load_run`, :class:`Run`, :class:`RunError`) load :mod:`ctpg.runs` when first used.
+(:func:`load_run`, :class:`Run`, :class:`RunError`) load :mod:`ctpg.runs` when first used, and
+:func:`falsify`, :func:`sample_search`, :class:`Falsification` load :mod:`ctpg.signoff.falsify`.
 """
 
 import os as _os
@@ -69,7 +70,8 @@ from ctpg.solve.results import STATUS_NAMES, Status
 __version__ = "0.1.0"
 
 #: Names served by :mod:`ctpg.runs.recorder`, loaded on first use (``import ctpg`` stays light).
-_LAZY = {"Run": "ctpg.runs.recorder", "RunError": "ctpg.runs.recorder", "load_run": "ctpg.runs.recorder"}
+_LAZY = {"Run": "ctpg.runs.recorder", "RunError": "ctpg.runs.recorder", "load_run": "ctpg.runs.recorder",
+         "falsify": "ctpg.signoff.falsify", "sample_search": "ctpg.signoff.falsify", "Falsification": "ctpg.signoff.falsify"}
 
 
 def __getattr__(name: str) -> _Any:
