@@ -99,6 +99,7 @@ def tune(
     target_J: float | None = None,
     accept_changes: bool = False,
     constraints: "AugmentedLagrangian | None" = None,
+    mining: _Any = None,
 ) -> TrainResult:
     """Tune the policy of ``problem`` (paper, Algorithm 2) and, with ``run_dir``, record the run.
 
@@ -135,6 +136,8 @@ def tune(
             ``problem.json`` and ``summary.json`` (``accepted_changes``).
         constraints: how the problem's hard requirements (``Problem(requirements=...)``) are
             enforced: :class:`AugmentedLagrangian` (its default when left out).
+        mining: scenario mining between rounds of the phases (:class:`ctpg.signoff.mining.Mining`;
+            the added scenarios go to ``mined.csv`` in ``run_dir``).
 
     Returns:
         :class:`ctpg.optimise.records.TrainResult` (``interrupted`` is True after Ctrl-C).
@@ -154,7 +157,7 @@ def tune(
         return tune_in(problem, run_dir, method=method, phases=phases, callback=callback, resume=resume,
                        progress=True if progress is None else progress, checkpoint_every=checkpoint_every, figures=figures,
                        p0=p0, summary_extra=summary_extra, log=log, target_J=target_J, accept_changes=accept_changes,
-                       constraints=constraints)
+                       constraints=constraints, mining=mining)
     if resume:
         from ctpg.runs.recorder import RunError
 
@@ -165,7 +168,7 @@ def tune(
 
         observers.append(ConsoleProgress(log))
     return _tune(problem, method=method, phases=phases, callback=callback, p0=p0, target_J=target_J, observers=observers,
-                 constraints=constraints)
+                 constraints=constraints, mining=mining)
 
 
 __all__ = [

@@ -144,7 +144,7 @@ def train(
             result = tune_in(built.problem, out, method=built.method, phases=built.phases, callback=stop, resume=resume, p0=p0,
                              progress=progress, checkpoint_every=cfg.output.checkpoint_every, figures=figures, log=log,
                              target_J=cfg.training.target_J, sources=cfgmod.factory_files(cfg.experiment.problem),
-                             accept_changes=accept_changes, constraints=built.constraints,
+                             accept_changes=accept_changes, constraints=built.constraints, mining=built.mining,
                              summary_extra={"problem": cfg.experiment.problem, "case": cfg.experiment.case,
                                          "schedule": cfg.experiment.schedule, "seed": cfg.experiment.seed})
             if primary and recorded is not None and resume_changes and not result.ran:

@@ -103,6 +103,9 @@ class TrainState:
     best_rank: tuple[int, bool, float] | None = None
     #: The iteration of the best iterate (``best_p``).
     best_iteration: int | None = None
+    #: Scenario mining: the rows added to the ensemble so far (:mod:`ctpg.optimise.mining`) and the rounds done.
+    mined: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+    mining_round: int = 0
     #: What the feasibility phase before the rounds did (:meth:`ctpg.optimise.constrained.RequirementsEvaluator.restore`), if it ran.
     restoration: dict[str, Any] | None = None
 

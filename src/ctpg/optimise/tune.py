@@ -19,6 +19,7 @@ import numpy as np
 from ctpg.model.problem import Problem
 from ctpg.optimise.constrained import AugmentedLagrangian, RequirementsEvaluator
 from ctpg.optimise.driver import ensemble_evaluator, minimise
+from ctpg.optimise.mining import AbstractMining, with_mined
 from ctpg.optimise.phases import BFGS, AbstractPhase, Adam
 from ctpg.optimise.records import Record, TrainResult, TrainState
 from ctpg.solve.ensemble import Ensemble
@@ -65,6 +66,7 @@ def tune(
     target_J: float | None = None,
     observers: Sequence[AbstractObserver] = (),
     constraints: AugmentedLagrangian | None = None,
+    mining: AbstractMining | None = None,
 ) -> TrainResult:
     """Tune the policy of ``problem`` (paper, Algorithm 2).
 
@@ -80,6 +82,11 @@ def tune(
         observers: told of the run's progress (:class:`AbstractObserver`).
         constraints: how the problem's hard requirements are enforced (default
             :class:`ctpg.optimise.constrained.AugmentedLagrangian()`); soft ones are penalties.
+        mining: scenario mining (:class:`ctpg.optimise.mining.AbstractMining`, e.g.
+            :class:`ctpg.signoff.mining.Mining`): after the phases end, the scenarios it finds are
+            added to the ensemble and the phases run again from the last iterate (an ``init``
+            iterate starts each round; the best iterate is chosen anew in each, on its ensemble),
+            ``mining.rounds`` times.
 
     Returns:
         :class:`ctpg.optimise.records.TrainResult` (``interrupted`` after Ctrl-C).
@@ -97,16 +104,31 @@ def tune(
         return any(stop) or (bool(callback(rec, st)) if callback is not None else False)
 
     start = np.asarray(problem.p0 if p0 is None else p0, dtype=float)
+    trained = with_mined(problem, getattr(state, "mined", None) or [])  # a resumed run's ensemble, as it was
+    if trained is not problem:
+        ensemble = Ensemble(trained, method)
     try:
         for ob in observers:
             ob.begin(problem, method, phases, ensemble, state)
         compile_s = ensemble.compile()
         for ob in observers:
             ob.compiled(compile_s)
-        evaluate = ensemble_evaluator(ensemble)
-        if problem.requirements:
-            evaluate = RequirementsEvaluator(evaluate, problem, constraints)
-        result = minimise(evaluate, start, phases, callback=on_iterate, state=state, target_J=target_J)
+        while True:
+            evaluate = ensemble_evaluator(ensemble)
+            if problem.requirements:
+                evaluate = RequirementsEvaluator(evaluate, trained, constraints)
+            result = minimise(evaluate, start, phases, callback=on_iterate, state=state, target_J=target_J)
+            st = result.state
+            if mining is None or result.interrupted or not st.done or st.mining_round >= mining.rounds:
+                break
+            rows = [{**row, "round": st.mining_round + 1} for row in mining.find(trained, np.asarray(st.p, float), st.mining_round)]
+            trained = with_mined(trained, rows)
+            ensemble = Ensemble(trained, method)
+            compile_s += ensemble.compile()
+            state = TrainState(p=np.array(st.p, float), phase_names=st.phase_names, iteration=st.iteration,
+                               history=st.history, evaluations=st.evaluations, elapsed_s=st.elapsed_s, stops=st.stops,
+                               multipliers=st.multipliers, mined=[*st.mined, *rows], mining_round=st.mining_round + 1)
+            start = state.p
         for ob in reversed(observers):  # unwound in reverse, as nested context managers are
             ob.end(result, compile_s)
     finally:

@@ -330,6 +330,11 @@ def learning_curves(
                 ax.axvline(x0, color="0.3", ls="--", lw=1.0)
             elif ok[i0]:
                 ax.plot(it[i0], Jp[i0], "D", color=colour, mec="black", ms=6, zorder=6)
+        rounds = np.nonzero(phase == "init")[0][1:]  # scenario mining: each later round starts with an init iterate
+        if single and rounds.size:
+            for i in rounds:
+                ax.axvline(it[i], color="purple", ls=":", lw=1.3)
+            extra.append(Line2D([], [], color="purple", ls=":", lw=1.3, label="mining round (scenarios added)"))
         if single and n_fail:
             subtitle = f"\n{n_fail} of {len(records)} iterates with failed scenarios"
     ax.set_title(title + subtitle)

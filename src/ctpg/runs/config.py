@@ -44,6 +44,7 @@ from ctpg.optimise.constrained import AugmentedLagrangian
 from ctpg.optimise.phases import BFGS, Adam
 from ctpg.runs.registry import BUILTIN, DEFAULT
 from ctpg.runs.sources import user_line
+from ctpg.signoff.mining import Mining
 from ctpg.solve import gradients
 
 
@@ -202,6 +203,8 @@ class ExperimentConfig:
     output: OutputSection = OutputSection()
     #: ``[constraints]``: how hard requirements are enforced (the augmented Lagrangian's settings)
     constraints: AugmentedLagrangian = dataclasses.field(default_factory=AugmentedLagrangian)
+    #: ``[mining]``: scenario mining between rounds of the phases (none without the table)
+    mining: Mining = dataclasses.field(default_factory=lambda: Mining(rounds=0))
     #: ``[[requirements]]`` tables (:func:`requirement_tables`), built into requirement objects with the problem
     requirements: tuple[dict[str, Any], ...] = ()
 
@@ -534,6 +537,7 @@ class Built:
     method: Any
     phases: list[Any]
     constraints: Any = None
+    mining: Any = None
 
 
 def set_dtype(dtype: str) -> None:
@@ -588,4 +592,11 @@ def build(cfg: ExperimentConfig, *, method: str | None = None) -> Built:
     """Problem, gradient method and optimiser phases for a config."""
     problem = build_problem(cfg)
     phases = [cfg.adam, cfg.bfgs]  # always both: a checkpoint knows its phase by position (0 iterations: skipped)
-    return Built(problem, gradient_method(cfg, method), phases, cfg.constraints)
+    mining = cfg.mining if cfg.mining.rounds > 0 else None
+    if mining is not None and not mining.ranges:  # the system's uncertainty model, else the varying training labels
+        from ctpg.signoff.montecarlo import ValidationSettings, default_settings
+
+        base = resolve_system(cfg.experiment.problem).validation
+        settings = default_settings(problem) if base is None else section_from_dict(ValidationSettings, base, "validation")
+        mining = dataclasses.replace(mining, ranges={k: list(v) for k, v in settings.ranges.items()})
+    return Built(problem, gradient_method(cfg, method), phases, cfg.constraints, mining)

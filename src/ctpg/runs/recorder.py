@@ -21,7 +21,7 @@ import json
 import math
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -237,6 +237,7 @@ def summarise(result: TrainResult, compile_s: float, method: AbstractGradientMet
         "interrupted": result.interrupted,
         "finished": result.state.done,
         **_requirement_entries(result, problem),
+        **_mining_entries(result),
     }
 
 
@@ -258,6 +259,31 @@ def _requirement_entries(result: TrainResult, problem: Problem) -> dict[str, Any
     restoration = getattr(result.state, "restoration", None)
     return {"requirements": reqs, **({"constraint_rounds": m.round} if m is not None else {}),
             **({"restoration": dict(restoration)} if restoration is not None else {})}
+
+
+def mined_csv(rows: Sequence[Mapping[str, Any]]) -> str:
+    """``mined.csv``: one row per scenario mining added, ``round``, the searched values, the cost
+    and status the search saw (:mod:`ctpg.optimise.mining`)."""
+    names = list(dict.fromkeys(k for row in rows for k in row["values"]))
+    lines = [",".join(["round", *names, "cost", "status"])]
+    for row in rows:
+        vals = [repr(float(row["values"][k])) if k in row["values"] else "" for k in names]
+        lines.append(",".join([str(row["round"]), *vals, repr(float(row["cost"])), str(row["status"])]))
+    return "\n".join(lines) + "\n"
+
+
+def _mining_entries(result: TrainResult) -> dict[str, Any]:
+    rows = getattr(result.state, "mined", None) or []
+    if not rows:
+        return {}
+    starts = [r.iteration for r in result.history if r.phase == "init"]
+    per = {}
+    for row in rows:
+        per.setdefault(row["round"], []).append(row)
+    return {"mining": {"rounds": int(result.state.mining_round), "scenarios_added": len(rows),
+                       "round_start_iterations": starts,
+                       "per_round": [{"round": k, "added": len(v), "failures": sum(w["status"] != "ok" for w in v),
+                                      "worst_cost": max(float(w["cost"]) for w in v)} for k, v in sorted(per.items())]}}
 
 
 def _best_record(result: TrainResult) -> Record | None:
@@ -376,6 +402,10 @@ class RunRecorder(AbstractObserver):
     def iterate(self, record: Record, state: TrainState) -> bool:
         if state.iteration % self.checkpoint_every == 0:
             rundir.save_checkpoint(self.out, state)
+        mined = getattr(state, "mined", None)
+        if mined and len(mined) != getattr(self, "_mined_written", 0):  # a mining round added scenarios
+            atomic_write_text(self.out / "mined.csv", mined_csv(mined))
+            self._mined_written = len(mined)
         return False
 
     def end(self, result: TrainResult, compile_s: float) -> None:
@@ -383,6 +413,8 @@ class RunRecorder(AbstractObserver):
         rundir.save_checkpoint(out, result.state)
         rundir.save_params(out, result.p_final, result.p_best, [list(x) for x in flat_layout(problem.policy)])
         atomic_write_text(out / "history.csv", rundir.history_csv(result.history))
+        if getattr(result.state, "mined", None):
+            atomic_write_text(out / "mined.csv", mined_csv(result.state.mined))
         accepted = json.loads((out / PROBLEM_FILE).read_text()).get("accepted_changes") if (out / PROBLEM_FILE).exists() else None
         extra = {**(self.summary_extra or {}), **({"accepted_changes": accepted} if accepted else {})}
         write_json(out / "summary.json", summarise(result, compile_s, self.method, problem, self.phases, extra, self.target_J))
@@ -416,6 +448,7 @@ def tune_in(
     sources: Sequence[str | Path] = (),
     accept_changes: bool = False,
     constraints: Any = None,
+    mining: Any = None,
 ) -> TrainResult:
     """``ctpg.tune`` with a run directory (the arguments are :func:`ctpg.tune`'s).
 
@@ -460,7 +493,7 @@ def tune_in(
                                          accept_changes=accept_changes))
         observers.append(ConsoleProgress(log, enabled=progress))
         return tune(problem, method=method, phases=phases, callback=callback, state=state, p0=p0, target_J=target_J,
-                    observers=observers, constraints=constraints)
+                    observers=observers, constraints=constraints, mining=mining)
 
 
 @dataclasses.dataclass

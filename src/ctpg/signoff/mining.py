@@ -1,0 +1,73 @@
+"""The scenarios to mine into the training ensemble: falsification by the adjoint
+(:func:`ctpg.signoff.falsify.falsify`) and, optionally, Monte-Carlo sampling, of the current iterate
+(:class:`Mining`; the loop is :func:`ctpg.optimise.tune.tune`'s, :mod:`ctpg.optimise.mining`)."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from ctpg.model._validation import require
+from ctpg.model.problem import Problem
+from ctpg.optimise.mining import AbstractMining
+from ctpg.signoff.falsify import falsify, sample_search
+from ctpg.signoff.montecarlo import ValidationError, default_settings, point_builder, roles
+
+
+@dataclasses.dataclass(frozen=True)
+class Mining(AbstractMining):
+    """After each round of the phases, ``falsify_budget`` evaluations of falsification (generator
+    ``seed + round``) and ``validate_samples`` Monte-Carlo samples (0: none) of the current iterate
+    over ``ranges`` (name -> ``[low, high]``; empty: the problem's default model, its varying
+    training labels), and the ``add`` worst distinct scenarios they found, failures first, join the
+    ensemble; ``rounds`` times."""
+
+    rounds: int = 2
+    falsify_budget: int = 100
+    validate_samples: int = 0
+    add: int = 5
+    seed: int = 0
+    ranges: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name, low in (("rounds", 0), ("falsify_budget", 1), ("validate_samples", 0), ("add", 1), ("seed", 0)):
+            v = getattr(self, name)
+            require(isinstance(v, int) and not isinstance(v, bool) and v >= low, ValidationError, "mining", name,
+                    f"must be an integer >= {low}", v)
+        for name, rng in self.ranges.items():
+            ok = isinstance(rng, Sequence) and len(rng) == 2 and all(isinstance(x, int | float) for x in rng) and rng[0] < rng[1]
+            require(ok, ValidationError, "mining", f"ranges.{name}", "must be [low, high] with low < high", rng)
+
+    def bounds(self, problem: Problem) -> dict[str, tuple[float, float]]:
+        return {k: (float(v[0]), float(v[1])) for k, v in self.ranges.items()} or default_settings(problem).bounds
+
+    def find(self, problem: Problem, p: np.ndarray, round: int) -> list[dict[str, Any]]:
+        bounds = self.bounds(problem)
+        seed = self.seed + round
+        found = falsify(problem, p, ranges=bounds, budget=self.falsify_budget, seed=seed, n_worst=self.add).worst
+        if self.validate_samples:
+            found += sample_search(problem, p, ranges=bounds, budget=self.validate_samples, seed=seed, n_worst=self.add).worst
+        found.sort(key=lambda w: (w["status"] == "ok", -w["cost"]))
+        return rows(problem, [w["values"] for w in found[: self.add]], found[: self.add])
+
+
+def rows(problem: Problem, points: Sequence[Mapping[str, float]], seen: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Mined rows (:mod:`ctpg.optimise.mining`) of the scenarios at ``points``: a training label a point
+    does not name is held where the set's build holds it (its median over the set)."""
+    if not points:
+        return []
+    names = list(points[0])
+    role_of = roles(problem, names, "mining.ranges")
+    build = point_builder(problem, names, "mining.ranges")
+    sc = problem.scenarios
+    held = {k: float(np.median(v)) for k, v in sc.labels.items()}
+    out = []
+    for pt, w in zip(points, seen):
+        x0, r = build(pt)
+        out.append({"values": dict(pt), "cost": float(w["cost"]), "status": w["status"], "x0": list(x0), "r": list(r),
+                    "labels": {k: float(pt.get(k, held[k])) for k in sc.labels},
+                    "params": {k: float(v) for k, v in pt.items() if role_of[k][0] == "param"}})
+    return out

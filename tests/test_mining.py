@@ -1,0 +1,96 @@
+"""Scenario mining during training (ctpg.optimise.mining, ctpg.signoff.mining): rounds, the added
+scenarios, exact resume across rounds, the command line."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+import ctpg
+from ctpg.optimise.mining import with_mined
+from ctpg.signoff.falsify import falsify
+from ctpg.signoff.mining import Mining, rows
+from ctpg.signoff.montecarlo import ValidationError
+from ctpg.systems.pendulum import pendulum_problem
+
+PHASES = (ctpg.Adam(iterations=3), ctpg.BFGS(iterations=3))
+MINING = Mining(rounds=2, falsify_budget=6, add=2)
+QUIET = dict(progress=False, figures=False, log=lambda s: None)
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return pendulum_problem()
+
+
+@pytest.fixture(scope="module")
+def full(problem):
+    return ctpg.tune(problem, phases=PHASES, mining=MINING)
+
+
+def test_each_round_adds_the_worst_scenarios_the_search_found(problem, full):
+    st = full.state
+    assert st.mining_round == 2 and [row["round"] for row in st.mined] == [1, 1, 2, 2]
+    starts = [r.iteration for r in full.history if r.phase == "init"]
+    assert starts == [0, 7, 14]  # each round starts with an init iterate on the enlarged ensemble
+    # round 1's scenarios are the falsification's two worst at the end of round 0, rebuilt exactly
+    alone = ctpg.tune(problem, phases=PHASES)  # round 0 alone: the same iterates
+    assert [r.J for r in alone.history] == [r.J for r in full.history[:7]]
+    found = falsify(problem, alone.p_final, ranges=MINING.bounds(problem), budget=6, seed=0, n_worst=2).worst
+    assert [row["values"] for row in st.mined[:2]] == [w["values"] for w in found]
+    mined = with_mined(problem, st.mined)
+    assert len(mined.scenarios) == len(problem.scenarios) + 4
+    np.testing.assert_array_equal(mined.scenarios.x0[-1], st.mined[-1]["x0"])
+    # round 1 starts where round 0 ended, on the ensemble with round 1's scenarios
+    ev = ctpg.ensemble_evaluator(ctpg.Ensemble(with_mined(problem, st.mined[:2])))
+    assert ev(np.asarray(alone.p_final)).J == pytest.approx(full.history[7].J, rel=1e-12)
+
+
+def test_a_run_stopped_inside_a_mining_round_resumes_with_the_same_rounds(problem, full, tmp_path):
+    d = tmp_path / "run"
+    part = ctpg.tune(problem, phases=PHASES, mining=MINING, run_dir=d, checkpoint_every=1,
+                     callback=lambda rec, s: s.iteration >= 11, **QUIET)
+    assert not part.state.done and part.state.mining_round == 1
+    rest = ctpg.tune(problem, phases=PHASES, mining=MINING, run_dir=d, resume=True, **QUIET)
+    assert [(r.J, r.evaluations) for r in rest.history] == [(r.J, r.evaluations) for r in full.history]
+    np.testing.assert_array_equal(rest.p_final, full.p_final)
+    table = list(csv.DictReader((d / "mined.csv").open()))
+    assert [int(r["round"]) for r in table] == [1, 1, 2, 2]
+    assert float(table[0]["theta0"]) == full.state.mined[0]["values"]["theta0"]
+    summ = json.loads((d / "summary.json").read_text())
+    assert summ["mining"]["rounds"] == 2 and summ["mining"]["scenarios_added"] == 4
+    assert summ["mining"]["round_start_iterations"] == [0, 7, 14]
+
+
+def test_mined_plant_parameters_leave_the_other_scenarios_nominal(problem):
+    pts = [{"theta0": 0.1, "theta_ref": 0.5, "mass_scale": 1.3}]
+    extended = with_mined(problem, rows(problem, pts, [{"cost": 1.0, "status": "ok"}]))
+    sc = extended.scenarios
+    assert len(sc) == len(problem.scenarios) + 1
+    np.testing.assert_array_equal(sc.params["mass_scale"], [1.0] * len(problem.scenarios) + [1.3])
+    assert sc.labels["theta0"][-1] == 0.1 and sc.r[-1, 0] == 0.5
+    np.testing.assert_array_equal(extended.theta[-1], [1.3, 1.0])
+
+
+@pytest.mark.parametrize("kw, message", [({"rounds": -1}, "mining.rounds"), ({"add": 0}, "mining.add"),
+                                         ({"falsify_budget": 0}, "mining.falsify_budget"),
+                                         ({"ranges": {"theta0": [1, 0]}}, "mining.ranges.theta0")])
+def test_bad_mining_settings_are_named(kw, message):
+    with pytest.raises(ValidationError, match=message):
+        Mining(**kw)
+
+
+def test_the_command_line_mines_from_a_mining_table(tmp_path, capsys):
+    from ctpg.cli import main as cli
+
+    cfg = tmp_path / "m.toml"
+    cfg.write_text("[adam]\niterations = 2\n[bfgs]\niterations = 2\n[mining]\nrounds = 1\nfalsify_budget = 4\nadd = 1\n")
+    out = tmp_path / "run"
+    assert cli.main(["train", "pendulum", "--config", str(cfg), "--out", str(out), "--no-progress", "--no-figures"]) == 0
+    table = list(csv.DictReader((out / "mined.csv").open()))
+    assert len(table) == 1 and table[0]["round"] == "1" and set(table[0]) >= {"theta0", "theta_ref", "cost", "status"}
+    assert "[mining]" in (out / "config.toml").read_text()
+    cfg.write_text("[mining]\nadd = 0\n")
+    assert cli.main(["train", "pendulum", "--config", str(cfg), "--out", str(tmp_path / "bad"), "--no-progress"]) == 2
+    assert "mining.add: must be an integer >= 1" in capsys.readouterr().err
