@@ -378,3 +378,17 @@ def test_learning_curves_against_evaluations(tmp_path, monkeypatch):
     assert any(np.all(np.asarray(ln.get_ydata()) == 5.0) for ln in ax.lines) and ax.get_xlabel().startswith("cost-and-gradient evaluations")
     with pytest.raises(ValueError, match="x must be 'iteration' or 'evaluations', got 'time'"):
         figures.learning_curves({"a": recs}, tmp_path / "t.png", x="time")
+
+
+def test_learning_curve_marks_the_mining_rounds(tmp_path, monkeypatch):
+    """Each later ``init`` iterate (a scenario-mining round) is a dotted purple line at its iteration."""
+    recs = records(4, 3)
+    recs = recs + [dataclasses.replace(r, iteration=r.iteration + len(recs)) for r in recs]  # a second round
+    seen = []
+    monkeypatch.setattr(figures, "save", lambda fig, path, dpi: seen.append(fig) or path)
+    figures.learning_curves({"mined": recs}, tmp_path / "m.png")
+    ax = seen[0].axes[0]
+    marks = [ln for ln in ax.lines if ln.get_color() == "purple" and ln.get_linestyle() == ":"]
+    starts = [r.iteration for r in recs if r.phase == "init"][1:]
+    assert starts and [float(ln.get_xdata()[0]) for ln in marks] == [float(s) for s in starts]
+    assert any(t.get_text() == "mining round (scenarios added)" for t in ax.get_legend().get_texts())

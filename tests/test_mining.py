@@ -15,7 +15,7 @@ from ctpg.signoff.montecarlo import ValidationError
 from ctpg.systems.pendulum import pendulum_problem
 
 PHASES = (ctpg.Adam(iterations=3), ctpg.BFGS(iterations=3))
-MINING = Mining(rounds=2, falsify_budget=6, add=2)
+MINING = Mining(rounds=2, falsify_budget=6, add=2, spread=0.0)
 QUIET = dict(progress=False, figures=False, log=lambda s: None)
 
 
@@ -63,6 +63,17 @@ def test_a_run_stopped_inside_a_mining_round_resumes_with_the_same_rounds(proble
     assert summ["mining"]["round_start_iterations"] == [0, 7, 14]
 
 
+def test_the_scenarios_added_are_spread_apart(problem, full):
+    """With ``spread`` the rows are at least that fraction of each range apart (max over the names)."""
+    mining = Mining(rounds=1, falsify_budget=12, add=3, spread=0.3)
+    found = mining.find(problem, np.asarray(full.p_final), 0)
+    bounds = mining.bounds(problem)
+    assert 1 <= len(found) <= 3
+    for i, a in enumerate(found):
+        for b in found[:i]:
+            assert max(abs(a["values"][k] - b["values"][k]) / (hi - lo) for k, (lo, hi) in bounds.items()) > 0.3
+
+
 def test_mined_plant_parameters_leave_the_other_scenarios_nominal(problem):
     pts = [{"theta0": 0.1, "theta_ref": 0.5, "mass_scale": 1.3}]
     extended = with_mined(problem, rows(problem, pts, [{"cost": 1.0, "status": "ok"}]))
@@ -75,7 +86,8 @@ def test_mined_plant_parameters_leave_the_other_scenarios_nominal(problem):
 
 @pytest.mark.parametrize("kw, message", [({"rounds": -1}, "mining.rounds"), ({"add": 0}, "mining.add"),
                                          ({"falsify_budget": 0}, "mining.falsify_budget"),
-                                         ({"ranges": {"theta0": [1, 0]}}, "mining.ranges.theta0")])
+                                         ({"ranges": {"theta0": [1, 0]}}, "mining.ranges.theta0"),
+                                         ({"spread": 1.0}, "mining.spread")])
 def test_bad_mining_settings_are_named(kw, message):
     with pytest.raises(ValidationError, match=message):
         Mining(**kw)

@@ -242,6 +242,14 @@ def test_train_and_analyse_a_missile_run_with_a_requirement(tmp_path, capsys):
     checked = data["cases"]["learned"]["requirements"]["low_alpha"]
     assert len(checked["points"]) == 2 and checked["passed"] == sum(p["pass"] for p in checked["points"])
     assert checked["passed"] == 2 and data["cases"]["untrained"]["requirements"]["low_alpha"]["passed"] == 0  # the effect
+    # a run started from given parameters is compared with them ("initial"), not with the untrained network
+    from ctpg.cli import jobs
+
+    text = (out / "config.toml").read_text().replace("[training]\n", f"[training]\ninit_params = {str(out / 'params_best.npy')!r}\n")
+    (out / "config.toml").write_text(text)
+    cases, _ = jobs.analysis_cases(out, ())
+    assert [c.name for c in cases] == ["learned", "initial"]
+    np.testing.assert_array_equal(cases[1].p, cases[0].p)
 
 
 def test_a_run_with_hard_requirements_resumes_with_the_same_rounds(tmp_path):

@@ -267,7 +267,9 @@ def learning_curves(
 
     With one curve the BFGS phase is shaded and the switch drawn as a vertical
     line; with several, each curve gets a diamond at its first BFGS iterate.
-    Iterations with failed scenarios (``n_failed > 0``) are marked with red crosses.
+    Iterations with failed scenarios (``n_failed > 0``) are marked with red crosses; with one
+    curve, each later ``init`` iterate (a scenario-mining round, :mod:`ctpg.optimise.mining`) is a
+    dotted purple line.
     """
     if not curves:
         raise ValueError("learning_curves: no curves given")

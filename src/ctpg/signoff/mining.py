@@ -22,8 +22,8 @@ class Mining(AbstractMining):
     """After each round of the phases, ``falsify_budget`` evaluations of falsification (generator
     ``seed + round``) and ``validate_samples`` Monte-Carlo samples (0: none) of the current iterate
     over ``ranges`` (name -> ``[low, high]``; empty: the problem's default model, its varying
-    training labels), and the ``add`` worst distinct scenarios they found, failures first, join the
-    ensemble; ``rounds`` times."""
+    training labels), and the ``add`` worst scenarios they found, failures first, at least ``spread``
+    (a fraction of each range) apart, join the ensemble; ``rounds`` times."""
 
     rounds: int = 2
     falsify_budget: int = 100
@@ -31,12 +31,15 @@ class Mining(AbstractMining):
     add: int = 5
     seed: int = 0
     ranges: dict[str, Any] = dataclasses.field(default_factory=dict)
+    spread: float = 0.05
 
     def __post_init__(self) -> None:
         for name, low in (("rounds", 0), ("falsify_budget", 1), ("validate_samples", 0), ("add", 1), ("seed", 0)):
             v = getattr(self, name)
             require(isinstance(v, int) and not isinstance(v, bool) and v >= low, ValidationError, "mining", name,
                     f"must be an integer >= {low}", v)
+        require(isinstance(self.spread, int | float) and 0 <= self.spread < 1, ValidationError, "mining", "spread",
+                "must be in [0, 1)", self.spread)
         for name, rng in self.ranges.items():
             ok = isinstance(rng, Sequence) and len(rng) == 2 and all(isinstance(x, int | float) for x in rng) and rng[0] < rng[1]
             require(ok, ValidationError, "mining", f"ranges.{name}", "must be [low, high] with low < high", rng)
@@ -47,11 +50,19 @@ class Mining(AbstractMining):
     def find(self, problem: Problem, p: np.ndarray, round: int) -> list[dict[str, Any]]:
         bounds = self.bounds(problem)
         seed = self.seed + round
-        found = falsify(problem, p, ranges=bounds, budget=self.falsify_budget, seed=seed, n_worst=self.add).worst
+        many = 5 * self.add
+        found = falsify(problem, p, ranges=bounds, budget=self.falsify_budget, seed=seed, n_worst=many).worst
         if self.validate_samples:
-            found += sample_search(problem, p, ranges=bounds, budget=self.validate_samples, seed=seed, n_worst=self.add).worst
+            found += sample_search(problem, p, ranges=bounds, budget=self.validate_samples, seed=seed, n_worst=many).worst
         found.sort(key=lambda w: (w["status"] == "ok", -w["cost"]))
-        return rows(problem, [w["values"] for w in found[: self.add]], found[: self.add])
+        chosen: list[dict[str, Any]] = []
+        width = {k: hi - lo for k, (lo, hi) in bounds.items()}
+        for w in found:  # distinct scenarios: an ascent's iterates crowd around its end point
+            if all(max(abs(w["values"][k] - c["values"][k]) / width[k] for k in bounds) > self.spread for c in chosen):
+                chosen.append(w)
+            if len(chosen) == self.add:
+                break
+        return rows(problem, [w["values"] for w in chosen], chosen)
 
 
 def rows(problem: Problem, points: Sequence[Mapping[str, float]], seen: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
