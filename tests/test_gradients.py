@@ -205,9 +205,11 @@ def _scenario_grads(problem, method, p, x0s, rs, thetas):
     return fn(x0s, rs, thetas)
 
 
-@pytest.mark.parametrize("name", ADAPTIVE)
+@pytest.mark.parametrize("name", ["interpolating", "backsolve"])
 def test_the_derivative_in_the_initial_state_matches_the_closed_form(lqr_tight, name):
-    """``J(x_0) = x_0^T M x_0`` (:func:`closed_form_cost`), so ``dJ/dx_0 = 2 M x_0``: the costate at t_0."""
+    """``J(x_0) = x_0^T M x_0`` (:func:`closed_form_cost`), so ``dJ/dx_0 = 2 M x_0``: the costate at t_0
+    (the default pass and the one that re-integrates the state; every method is checked against
+    differences and Direct below)."""
     prob = lqr_tight.problem.with_varying_theta()
     W = np.asarray(LQR["W0"])
     g = _scenario_grads(prob, _method(name), prob.p0, *prob.scenario_arrays())
@@ -220,14 +222,29 @@ def test_the_derivative_in_the_initial_state_matches_the_closed_form(lqr_tight, 
         assert float(g.cost[j]) == pytest.approx(J(x0), rel=1e-9)
 
 
+_DIRECT: dict = {}
+
+
+def _scenarios_off_nominal(prob):
+    x0s, rs, thetas = (np.asarray(a)[[0, 3]] for a in prob.scenario_arrays())
+    return x0s, rs, thetas * np.array([[1.3, 0.7], [0.8, 1.4]])
+
+
+def _direct_reference(cache, p):
+    """Direct's scenario derivatives, computed once for the module's methods to be compared with."""
+    if "ref" not in _DIRECT:
+        prob = cache.problem.with_varying_theta()
+        _DIRECT["ref"] = _scenario_grads(prob, _method("direct"), p, *_scenarios_off_nominal(prob))
+    return _DIRECT["ref"]
+
+
 @pytest.mark.parametrize("name", ALL)
 def test_the_derivatives_in_the_scenario_match_finite_differences_and_direct(pendulum_tight, pendulum_p, name):
     """The pendulum's cost in its initial state, reference and plant parameters (mass and damping
     scales, set away from nominal), under vmap: central differences of the method's own cost (rel
     1e-6) and, for the continuous methods, the discretise-then-optimise derivatives (rel 1e-6)."""
     prob = pendulum_tight.problem.with_varying_theta()
-    x0s, rs, thetas = (np.asarray(a)[[0, 3]] for a in prob.scenario_arrays())
-    thetas = thetas * np.array([[1.3, 0.7], [0.8, 1.4]])
+    x0s, rs, thetas = _scenarios_off_nominal(prob)
     method = _method(name)
     g = _scenario_grads(prob, method, pendulum_p, x0s, rs, thetas)
     assert np.all(np.asarray(g.status) == 0)
@@ -244,7 +261,7 @@ def test_the_derivatives_in_the_scenario_match_finite_differences_and_direct(pen
                 fd.append((float(cost(*up)) - float(cost(*down))) / 2e-5)
             np.testing.assert_allclose(np.asarray(got), fd, rtol=1e-6, atol=1e-9)
     if name != "euler":
-        ref = _scenario_grads(prob, _method("direct"), pendulum_p, x0s, rs, thetas)
+        ref = _direct_reference(pendulum_tight, pendulum_p)
         for a, b in ((g.x0, ref.x0), (g.r, ref.r), (g.theta, ref.theta)):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-10)
 

@@ -326,10 +326,13 @@ def learning_curves(
         if bfgs.size:
             any_switch = True
             i0 = bfgs[0]
-            if single:
-                x0 = it[i0 - 1] if i0 > 0 else it[i0]
-                ax.axvspan(x0, it[-1], color="0.85", alpha=0.6, lw=0, zorder=0)
-                ax.axvline(x0, color="0.3", ls="--", lw=1.0)
+            if single:  # each BFGS stretch (one per mining round)
+                starts = bfgs[np.r_[True, np.diff(bfgs) > 1]]
+                ends = bfgs[np.r_[np.diff(bfgs) > 1, True]]
+                for a, b in zip(starts, ends):
+                    x0 = it[a - 1] if a > 0 else it[a]
+                    ax.axvspan(x0, it[b], color="0.85", alpha=0.6, lw=0, zorder=0)
+                    ax.axvline(x0, color="0.3", ls="--", lw=1.0)
             elif ok[i0]:
                 ax.plot(it[i0], Jp[i0], "D", color=colour, mec="black", ms=6, zorder=6)
         rounds = np.nonzero(phase == "init")[0][1:]  # scenario mining: each later round starts with an init iterate
