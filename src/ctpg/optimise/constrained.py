@@ -128,9 +128,10 @@ class RequirementsEvaluator:
         return value, grad, worst
 
     def restore(self, p: np.ndarray) -> tuple[np.ndarray, dict[str, Any]] | None:
-        """A start that meets the hard requirements, or ``None`` when ``p`` already does (or
-        ``restore`` is off): ``argmin_p sum_i max(0, c_i(p) + restore_margin)^2`` over the hard
-        constraint values by SciPy's L-BFGS-B from ``p``.
+        """A start that meets the hard requirements better, or ``None`` when ``p`` already meets them,
+        ``restore`` is off or the search did not reduce the largest violation:
+        ``argmin_p sum_i max(0, c_i(p) + restore_margin)^2`` over the hard constraint values by
+        SciPy's L-BFGS-B from ``p``.
 
         Why: the spectral abscissa and the disk margin are not smooth where the dominant pole or the
         peak frequency changes, and an augmented Lagrangian started far outside the feasible set
@@ -156,6 +157,8 @@ class RequirementsEvaluator:
                                       method="L-BFGS-B", options={"maxiter": st.restore_iterations})
         q = np.asarray(res.x, float)
         after = self._hard_violation(q, 0.0)[2]
+        if after >= before:  # no progress (a failed line search on the kinks): keep the start
+            return None
         info = {"violation_before": before, "violation_after": after, "iterations": int(res.nit),
                 "evaluations": int(res.nfev), "distance": float(np.linalg.norm(q - p)), "message": str(res.message)}
         return q, info

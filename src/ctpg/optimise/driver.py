@@ -132,6 +132,9 @@ def minimise(
             if restored is not None:
                 state.restoration = restored[1]
                 stopped = drv.record("restore", restored[0], drv.evaluate(restored[0]))
+                if drv.reached:
+                    state.stops.append(("restore", StopReason.TARGET_REACHED))
+                    state.done = True
         n_all = getattr(evaluate, "n_scenarios", None)
         at_start = state.iteration == (2 if getattr(state, "restoration", None) is not None else 1)
         if at_start and not state.done and n_all and state.ev.n_failed >= n_all:

@@ -11,6 +11,7 @@ of a run it passes in as observers (:class:`AbstractObserver`): a progress bar
 from __future__ import annotations
 
 import abc
+import dataclasses
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -21,7 +22,7 @@ from ctpg.optimise.constrained import AugmentedLagrangian, RequirementsEvaluator
 from ctpg.optimise.driver import ensemble_evaluator, minimise
 from ctpg.optimise.mining import AbstractMining, with_mined
 from ctpg.optimise.phases import BFGS, AbstractPhase, Adam
-from ctpg.optimise.records import Record, TrainResult, TrainState
+from ctpg.optimise.records import Record, StopReason, TrainResult, TrainState
 from ctpg.solve.ensemble import Ensemble
 from ctpg.solve.gradients import AbstractGradientMethod, Interpolating
 
@@ -86,7 +87,7 @@ def tune(
             :class:`ctpg.signoff.mining.Mining`): after the phases end, the scenarios it finds are
             added to the ensemble and the phases run again from the last iterate (an ``init``
             iterate starts each round; the best iterate is chosen anew in each, on its ensemble),
-            ``mining.rounds`` times.
+            ``mining.rounds`` times (a ``target_J`` reached ends them too).
 
     Returns:
         :class:`ctpg.optimise.records.TrainResult` (``interrupted`` after Ctrl-C).
@@ -119,15 +120,22 @@ def tune(
                 evaluate = RequirementsEvaluator(evaluate, trained, constraints)
             result = minimise(evaluate, start, phases, callback=on_iterate, state=state, target_J=target_J)
             st = result.state
-            if mining is None or result.interrupted or not st.done or st.mining_round >= mining.rounds:
+            done_rounds, mined = getattr(st, "mining_round", 0), list(getattr(st, "mined", None) or [])
+            reached = bool(st.stops) and st.stops[-1][1] is StopReason.TARGET_REACHED  # target_J ends the rounds too
+            if mining is None or result.interrupted or not st.done or reached or done_rounds >= mining.rounds:
                 break
-            rows = [{**row, "round": st.mining_round + 1} for row in mining.find(trained, np.asarray(st.p, float), st.mining_round)]
-            trained = with_mined(trained, rows)
-            ensemble = Ensemble(trained, method)
-            compile_s += ensemble.compile()
+            try:
+                rows = [{**row, "round": done_rounds + 1} for row in mining.find(trained, np.asarray(st.p, float), done_rounds)]
+                trained = with_mined(trained, rows)
+                ensemble = Ensemble(trained, method)
+                compile_s += ensemble.compile()
+            except KeyboardInterrupt:  # between rounds: the finished round is the result; a resume mines again
+                result = dataclasses.replace(result, interrupted=True)
+                break
             state = TrainState(p=np.array(st.p, float), phase_names=st.phase_names, iteration=st.iteration,
                                history=st.history, evaluations=st.evaluations, elapsed_s=st.elapsed_s, stops=st.stops,
-                               multipliers=st.multipliers, mined=[*st.mined, *rows], mining_round=st.mining_round + 1)
+                               multipliers=st.multipliers, mined=[*mined, *rows], mining_round=done_rounds + 1,
+                               restoration=getattr(st, "restoration", None))
             start = state.p
         for ob in reversed(observers):  # unwound in reverse, as nested context managers are
             ob.end(result, compile_s)

@@ -122,6 +122,7 @@ class _Evaluator:
         self.budget = budget
         self.costs: list[float] = []
         self.failed: list[bool] = []
+        self.statuses: list[int] = []
         self.us: list[np.ndarray] = []
         dtype = problem.p0.dtype
         pr = self.problem
@@ -143,10 +144,11 @@ class _Evaluator:
                 theta[i] = values[k]
         return np.asarray(x0, float), np.asarray(r, float), theta
 
-    def _record(self, u: np.ndarray, cost: float, failed: bool) -> None:
+    def _record(self, u: np.ndarray, cost: float, status: int) -> None:
         self.us.append(np.array(u, float))
         self.costs.append(cost)
-        self.failed.append(failed)
+        self.failed.append(status != OK)
+        self.statuses.append(status)
 
     @property
     def left(self) -> int:
@@ -161,7 +163,7 @@ class _Evaluator:
         x0, r, th = (jnp.asarray(np.stack(a), self.dtype) for a in zip(*scen))
         res = self._cost(self.p, x0, r, th)
         for u, c, s in zip(us, np.asarray(res.cost, float), np.asarray(res.status)):
-            self._record(u, float(c), int(s) != OK)
+            self._record(u, float(c), int(s))
 
     def cost_and_grad(self, u: np.ndarray, cap: int) -> tuple[float, np.ndarray]:
         """``(J, dJ/du)`` at ``u``; :class:`_Spent` when ``cap`` evaluations have been made (or the
@@ -173,7 +175,7 @@ class _Evaluator:
         x0, r, th = self.scenario(values)
         g = self._grad(self.p, *(jnp.asarray(a, self.dtype) for a in (x0, r, th)))
         cost, failed = float(g.cost), int(g.status) != OK
-        self._record(u, cost, failed)
+        self._record(u, cost, int(g.status))
         if failed or not math.isfinite(cost):
             raise _Spent
         gx, gr, gt = (np.asarray(a, float) for a in (g.x0, g.r, g.theta))
@@ -316,17 +318,8 @@ def _result(ev: _Evaluator, search: str, bounds: dict[str, tuple[float, float]],
             continue  # the same scenario again (a local search converging)
         kept.append(us[i])
         values = ev.values(us[i])
-        worst.append({"values": values, "cost": float(costs[i]), "status": _status(ev, us[i], failed[i]),
+        worst.append({"values": values, "cost": float(costs[i]), "status": STATUS_NAMES[ev.statuses[i]],
                       "replay": replay.command(values, ev.problem.parameters.names, labels) if replay is not None else None})
     trace = np.maximum.accumulate(np.where(np.isfinite(costs), costs, np.inf)) if len(costs) else np.zeros(0)
     points = {k: us[:, j] * ev.width[j] + ev.lo[j] for j, k in enumerate(ev.names)}
     return Falsification(search, bounds, budget, seed, len(costs), worst, trace, costs, failed, points, starts)
-
-
-def _status(ev: _Evaluator, u: np.ndarray, failed: bool) -> str:
-    """The status name of an evaluated scenario (recomputed for a failure: which way it failed)."""
-    if not failed:
-        return STATUS_NAMES[OK]
-    x0, r, th = ev.scenario(ev.values(u))
-    res = ev._cost(ev.p, *(jnp.asarray(a[None], ev.dtype) for a in (x0, r, th)))
-    return STATUS_NAMES[int(np.asarray(res.status)[0])]

@@ -53,7 +53,8 @@ class Mining(AbstractMining):
         many = 5 * self.add
         found = falsify(problem, p, ranges=bounds, budget=self.falsify_budget, seed=seed, n_worst=many).worst
         if self.validate_samples:
-            found += sample_search(problem, p, ranges=bounds, budget=self.validate_samples, seed=seed, n_worst=many).worst
+            found += sample_search(problem, p, ranges=bounds, budget=self.validate_samples,  # its own generator, not
+                                   seed=self.seed + self.rounds + 1 + round, n_worst=many).worst  # falsify's first samples again
         found.sort(key=lambda w: (w["status"] == "ok", -w["cost"]))
         chosen: list[dict[str, Any]] = []
         width = {k: hi - lo for k, (lo, hi) in bounds.items()}

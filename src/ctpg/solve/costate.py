@@ -209,7 +209,7 @@ def forward_grid_backward(
     rtol: float,
     atol: float,
     phi_weight: Array = 1.0,
-) -> tuple[Array, Array, tuple[Array, Array]]:
+) -> tuple[Array, Array, Array, tuple[Array, Array]]:
     """Algorithm 1's backward pass, stepping on the forward solve's own step grid.
 
     The costate ``lambda' = -(F_s^T lambda + L_s^T)`` is integrated backwards
@@ -309,7 +309,7 @@ def interpolating_backward(
     atol: float,
     mu: str = "steps",
     phi_weight: Array = 1.0,
-) -> tuple[Array, Array, tuple[Array, Array]]:
+) -> tuple[Array, Array, Array, tuple[Array, Array]]:
     """Algorithm 1's backward pass on the dense forward solution ``fwd``.
 
     Returns ``(int (L_p + lambda^T F_p) dt, lambda(t_0), ok, (accepted, rejected))``.
@@ -381,7 +381,7 @@ def gradient_quadrature(
 def backsolve_backward(
     problem: Problem, sf: Array, p: Array, r: Array, theta: Array, t_start: Array, rtol: float, atol: float,
     phi_weight: Array = 1.0,
-) -> tuple[Array, Array, Array, tuple[Array, Array]]:
+) -> tuple[Array, Array, Array, Array, tuple[Array, Array]]:
     """Backsolve adjoint: ``w = [s; lambda; mu]`` from ``[s(t_f); phi_s; 0]`` down to ``t_0``.
 
     ``s' = F``, ``lambda' = -(lambda^T F_s + L_s)``, ``mu' = -(lambda^T F_p + L_p)``;

@@ -78,7 +78,7 @@ def _peaks(A: np.ndarray, b: np.ndarray, c: np.ndarray, offset: float) -> list[t
     f = lambda lw: float(np.abs(_responses(A, b, c, np.exp(np.atleast_1d(lw)))[1][0] + offset))
     vals = np.abs(_responses(A, b, c, OMEGA)[1] + offset)
     padded = np.concatenate([[-np.inf], vals, [-np.inf]])
-    tops = np.nonzero((padded[1:-1] >= padded[:-2]) & (padded[1:-1] >= padded[2:]))[0]
+    tops = np.nonzero((padded[1:-1] > padded[:-2]) & (padded[1:-1] >= padded[2:]))[0]  # a flat stretch: its first point
     g = (np.sqrt(5.0) - 1.0) / 2.0
     out = []
     for i in tops:
