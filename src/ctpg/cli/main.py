@@ -212,6 +212,18 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _source_options(p: argparse.ArgumentParser, config_help: str) -> None:
+    """The controller a sign-off command checks (``validate``, ``falsify``): a run directory or a
+    problem with its case, config and policy (``jobs.source_controller``)."""
+    p.add_argument("source", metavar="RUN_DIR|PROBLEM", help="a run directory, or a problem (with --gains/--params; "
+                   "neither: its initial, untrained policy)")
+    p.add_argument("--case", help="a built-in problem's preset (PROBLEM only)")
+    p.add_argument("--config", metavar="FILE", help=config_help)
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--gains", type=_numbers, metavar="K1,K2,...", help="constant gains (PROBLEM only)")
+    g.add_argument("--params", metavar="FILE", help=".npy/.json parameters or a run directory (PROBLEM only)")
+
+
 def cmd_falsify(args: argparse.Namespace) -> int:
     from ctpg.cli import jobs
 
@@ -387,16 +399,10 @@ def parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("validate", help="Monte-Carlo validation off the training grid and under model uncertainty")
-    p.add_argument("source", metavar="RUN_DIR|PROBLEM", help="a run directory, or a problem (with --gains/--params; "
-                   "neither: its initial, untrained policy)")
     p.add_argument("--samples", type=int, required=True, metavar="N", help="number of sampled scenarios")
     p.add_argument("--seed", type=_seed, default=0, help="sampling seed (same seed, same scenarios; default 0)")
-    p.add_argument("--case", help="a built-in problem's preset (PROBLEM only)")
-    p.add_argument("--config", metavar="FILE", help="TOML: a [validation] table (ranges, peaks, ...) and, for a PROBLEM, "
-                   "the problem's config as other commands take it")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--gains", type=_numbers, metavar="K1,K2,...", help="constant gains (PROBLEM only)")
-    g.add_argument("--params", metavar="FILE", help=".npy/.json parameters or a run directory (PROBLEM only)")
+    _source_options(p, "TOML: a [validation] table (ranges, peaks, ...) and, for a PROBLEM, the problem's config as "
+                    "other commands take it")
     p.add_argument("--compare", nargs="+", metavar="[LABEL=]RUN_DIR", help="more controllers on the same samples: run "
                    "directories, or CONFIG.toml,PARAMS pairs "
                    "(e.g. constant=docs/results/config_constant.toml,docs/results/params_best_constant.npy)")
@@ -413,16 +419,10 @@ def parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("falsify", help="search the uncertainty model for failing and worst scenarios with the adjoint's "
                        "gradient, beside Monte-Carlo sampling at the same budget")
-    p.add_argument("source", metavar="RUN_DIR|PROBLEM", help="a run directory, or a problem (with --gains/--params; "
-                   "neither: its initial, untrained policy)")
     p.add_argument("--budget", type=int, required=True, metavar="N", help="single-scenario evaluations per search (never exceeded)")
     p.add_argument("--seed", type=_seed, default=0, help="seed of the initial samples (default 0)")
-    p.add_argument("--case", help="a built-in problem's preset (PROBLEM only)")
-    p.add_argument("--config", metavar="FILE", help="TOML: a [validation] table (its ranges are the search space) and, "
-                   "for a PROBLEM, the problem's config as other commands take it")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--gains", type=_numbers, metavar="K1,K2,...", help="constant gains (PROBLEM only)")
-    g.add_argument("--params", metavar="FILE", help=".npy/.json parameters or a run directory (PROBLEM only)")
+    _source_options(p, "TOML: a [validation] table (its ranges are the search space) and, for a PROBLEM, the problem's "
+                    "config as other commands take it")
     p.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/falsification or ./falsification)")
     p.add_argument("--no-baseline", action="store_true", help="skip the Monte-Carlo search at the same budget")
     p.add_argument("--json", action="store_true", help="print one JSON object")
