@@ -121,7 +121,6 @@ class _Evaluator:
         self.nominal = np.asarray(problem.parameters.nominal, float)
         self.budget = budget
         self.costs: list[float] = []
-        self.failed: list[bool] = []
         self.statuses: list[int] = []
         self.us: list[np.ndarray] = []
         dtype = problem.p0.dtype
@@ -147,8 +146,12 @@ class _Evaluator:
     def _record(self, u: np.ndarray, cost: float, status: int) -> None:
         self.us.append(np.array(u, float))
         self.costs.append(cost)
-        self.failed.append(status != OK)
         self.statuses.append(status)
+
+    @property
+    def failed(self) -> np.ndarray:
+        """Which evaluations failed (from their statuses)."""
+        return np.asarray(self.statuses, int) != OK
 
     @property
     def left(self) -> int:
@@ -277,8 +280,9 @@ def falsify(problem: Problem, p: Any, *, ranges: Mapping[str, Sequence[float]] |
 def _next_start(ev: _Evaluator, visited: Sequence[np.ndarray]) -> np.ndarray | None:
     """The best evaluated scenario that did not fail and lies a tenth of the box from every start
     and end point of the local searches so far."""
+    failed = ev.failed
     for i in np.argsort(-np.asarray(ev.costs), kind="stable"):
-        if not ev.failed[i] and all(np.max(np.abs(ev.us[i] - v)) > 0.1 for v in visited):
+        if not failed[i] and all(np.max(np.abs(ev.us[i] - v)) > 0.1 for v in visited):
             return ev.us[i]
     return None
 
@@ -305,12 +309,12 @@ def _progress(ev: _Evaluator, cb: Callable[[int, float], None] | None) -> None:
 
 def _result(ev: _Evaluator, search: str, bounds: dict[str, tuple[float, float]], budget: int, seed: int,
             replay: Replay | None, n_worst: int, starts: int) -> Falsification:
-    costs, failed = np.asarray(ev.costs, float), np.asarray(ev.failed, bool)
+    costs, failed = np.asarray(ev.costs, float), ev.failed
     us = np.asarray(ev.us, float).reshape(len(costs), len(bounds))
     rank = np.lexsort((-np.where(np.isfinite(costs), costs, np.inf), ~failed))  # failures first, then by cost
     worst: list[dict[str, Any]] = []
     kept: list[np.ndarray] = []
-    labels = [k for k in ev.problem.scenarios.labels]
+    labels = list(ev.problem.scenarios.labels)
     for i in rank:
         if len(worst) >= n_worst:
             break
