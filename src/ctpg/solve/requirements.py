@@ -75,19 +75,23 @@ def _peaks(A: np.ndarray, b: np.ndarray, c: np.ndarray, offset: float) -> list[t
     golden-section search in ``log w`` between its grid neighbours, highest first."""
     if A.shape[0] == 0:
         return [(abs(1.0 + offset), 0.0)]
-    f = lambda lw: float(np.abs(_responses(A, b, c, np.exp(np.atleast_1d(lw)))[1][0] + offset))
+    f = lambda lw: np.abs(_responses(A, b, c, np.exp(np.asarray(lw, float)))[1] + offset)
     vals = np.abs(_responses(A, b, c, OMEGA)[1] + offset)
     padded = np.concatenate([[-np.inf], vals, [-np.inf]])
     tops = np.nonzero((padded[1:-1] > padded[:-2]) & (padded[1:-1] >= padded[2:]))[0]  # a flat stretch: its first point
     g = (np.sqrt(5.0) - 1.0) / 2.0
-    out = []
-    for i in tops:
-        lo, hi = np.log(OMEGA[max(i - 1, 0)]), np.log(OMEGA[min(i + 1, len(OMEGA) - 1)])
-        for _ in range(REFINE_STEPS):
-            x1, x2 = hi - g * (hi - lo), lo + g * (hi - lo)
-            lo, hi = (lo, x2) if f(x1) >= f(x2) else (x1, hi)
-        lw = 0.5 * (lo + hi)
-        out.append((f(lw), float(np.exp(lw))) if f(lw) >= vals[i] else (float(vals[i]), float(OMEGA[i])))
+    # every peak refined at once: one batched solve per step for both probes of all peaks
+    lo = np.log(OMEGA[np.maximum(tops - 1, 0)])
+    hi = np.log(OMEGA[np.minimum(tops + 1, len(OMEGA) - 1)])
+    for _ in range(REFINE_STEPS):
+        x1, x2 = hi - g * (hi - lo), lo + g * (hi - lo)
+        f12 = f(np.concatenate([x1, x2]))
+        left = f12[: len(tops)] >= f12[len(tops):]
+        lo, hi = np.where(left, lo, x1), np.where(left, x2, hi)
+    lw = 0.5 * (lo + hi)
+    fw = f(lw)
+    out = [(float(fw[k]), float(np.exp(lw[k]))) if fw[k] >= vals[i] else (float(vals[i]), float(OMEGA[i]))
+           for k, i in enumerate(tops)]
     return sorted(out, reverse=True)
 
 
