@@ -13,7 +13,7 @@ import pytest
 from ctpg.model.policies import Constant
 from ctpg.model.system import System
 from ctpg.reporting.analysis import write_analysis
-from ctpg.signoff.margins import Case, analyse, analyse_cases, margins, worst
+from ctpg.signoff.margins import Case, FrozenPoint, analyse, analyse_cases, margins, meets_reference, worst
 from ctpg.signoff.operating_points import OperatingPoints, operating_points
 from ctpg.solve.linearise import AnalysisError, Gains, View, linearise, to_control
 from ctpg.systems import missile as missile_system
@@ -39,6 +39,25 @@ def test_margins_known_answer(k):
     assert m.pm_deg == pytest.approx(pm, abs=1e-7)
     if k < 3:  # stable closed loop: the delay that rotates L(j w_c) onto -1
         assert m.dm_s == pytest.approx(math.radians(pm) / wc, rel=1e-9)
+
+
+def _point(L, stable=True):
+    return FrozenPoint({"k": 0.0}, [1.0], margins(L), -1.0 if stable else 1.0, None, None, [], 0.0, True)
+
+
+@pytest.mark.parametrize("k, both, upper_only", [(4.0, True, False), (1.5, False, False)])
+def test_a_lower_gain_margin_meets_the_reference_when_6_db_away(k, both, upper_only):
+    """L = k/(s - 1): open-loop unstable, stable closed loop for k > 1 with a lower gain margin 1/k
+    (-12.0 dB at k = 4, -3.5 dB at k = 1.5) and PM = atan(sqrt(k^2 - 1)) (75.5, 48.2 deg)."""
+    m = margins(control.ss(control.tf([k], [1.0, -1.0])))
+    assert m.gm_db == pytest.approx(-20 * math.log10(k), abs=1e-9)
+    assert m.pm_deg == pytest.approx(math.degrees(math.atan(math.sqrt(k * k - 1))), abs=1e-7)
+    pt = _point(control.ss(control.tf([k], [1.0, -1.0])))
+    assert meets_reference(pt) is both and meets_reference(pt, upper_only=True) is upper_only
+    w = worst([pt, _point(_loop(0.5))], ("k",))  # the other: GM +15.6 dB
+    assert w["gm_db"]["value"] == pytest.approx(-20 * math.log10(k), abs=1e-9)  # smaller in magnitude
+    assert w["share_meeting_reference"] == (1.0 if both else 0.5) and w["share_meeting_reference_upper_only"] == 0.5
+    assert not meets_reference(_point(_loop(0.5), stable=False))
 
 
 def test_infinite_margins_are_none_in_json():

@@ -63,7 +63,7 @@ def _figures(analysis: Analysis, out: Path) -> list[Path]:
         c = {a: np.array([r.coords[a] for r in rows]) for a in pts.map_axes}
         fig = new_figure((3.1 * len(panels) + 1.2, 6.0))
         axs = fig.subplots(2, len(panels), squeeze=False, sharex=True, sharey=True)
-        for k, (key, label, ref, vmax) in enumerate((("gm_db", "gain margin [dB]", GM_REF_DB, 30.0),
+        for k, (key, label, ref, vmax) in enumerate((("gm_db", "gain margin |GM|, up or down [dB]", GM_REF_DB, 30.0),
                                                     ("pm_deg", "phase margin [deg]", PM_REF_DEG, 90.0))):
             for j, pv in enumerate(panels):
                 ax = axs[k, j]
@@ -71,6 +71,7 @@ def _figures(analysis: Analysis, out: Path) -> list[Path]:
                 for r, xv, yv, pp in zip(rows, c[ax_x], c[ax_y], c[ax_p]):
                     if pp == pv:
                         v = r.value(key)
+                        v = abs(v) if key == "gm_db" and v is not None else v
                         unstable = not r.stable
                         Z[np.searchsorted(ys, yv), np.searchsorted(xs, xv)] = -np.inf if unstable else (vmax if v is None else v)
                 Zm = np.ma.masked_invalid(Z)
@@ -154,25 +155,31 @@ def _report(analysis: Analysis, title: str, command: str, figs: Sequence[Path]) 
              f"Grid: {' x '.join(f'{len(v)} {k}' for k, v in pts.axes.items())} = {len(pts)} points; "
              + "; ".join(f"{k} {_fmt(float(v[0]))} .. {_fmt(float(v[-1]))}" for k, v in pts.axes.items()) + ". "
              f"Reference line (shown, not enforced): GM >= {GM_REF_DB:g} dB and PM >= {PM_REF_DEG:g} deg with a stable closed loop. "
+             f"The gain margin is the crossover closest to 0 dB; a negative one is a lower margin (the loop goes unstable "
+             f"when its gain falls by that much) and meets the reference when it is {GM_REF_DB:g} dB or more away; "
+             "'upper GM only' counts every lower margin as failing (the reading before issue #21). "
              "An infinite margin (no crossover) counts as met and is written `inf`. "
              "'In envelope': inside the convex hull of the scheduling variables the training simulations visited.", "",
              "Worst margins are over the points whose frozen closed loop is stable (an unstable point is counted, and drawn as x).", "",
-             "| policy | points meeting GM/PM (all) | (in envelope) | unstable points | worst GM [dB] (envelope) | "
+             "| policy | points meeting GM/PM (all) | (in envelope) | upper GM only: all (in envelope) | unstable points | "
+             "worst GM [dB] (envelope) | "
              "worst PM [deg] (envelope) | worst delay margin [s] (envelope) | trim failures | max trim residual |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for case in analysis.cases:
         name, w, we = case.name, case.worst, case.worst_in_envelope
         v = lambda d, k: "-" if d is None or d.get(k) is None else _fmt(d[k]["value"])
-        share = lambda d: "-" if d["share_meeting_reference"] is None else f"{100 * d['share_meeting_reference']:.0f}% of {d['n_points']}"
+        share = lambda d, k="share_meeting_reference": "-" if d.get(k) is None else f"{100 * d[k]:.0f}% of {d['n_points']}"
+        upper = "share_meeting_reference_upper_only"
         res = [r.trim_residual for r in case.rows if r.trim_residual is not None]
-        lines.append(f"| {name} | {share(w)} | {share(we)} | {w['n_unstable']} | {v(w, 'gm_db')} ({v(we, 'gm_db')}) | "
+        lines.append(f"| {name} | {share(w)} | {share(we)} | {share(w, upper)} ({share(we, upper)}) | {w['n_unstable']} | "
+                     f"{v(w, 'gm_db')} ({v(we, 'gm_db')}) | "
                      f"{v(w, 'pm_deg')} ({v(we, 'pm_deg')}) | {v(w, 'dm_s')} ({v(we, 'dm_s')}) | {w['n_trim_failed']} | "
                      f"{max(res) if res else float('nan'):.1e} |")
     lines += ["", "## Worst points", ""]
     for case in analysis.cases:
         coords, units = tuple(case.points.coords), case.points.units
         lines += [f"### {case.name} ({case.source})", ""]
-        for label, key in (("smallest gain margin [dB]", "gm_db"), ("smallest phase margin [deg]", "pm_deg"),
+        for label, key in (("smallest gain margin, up or down [dB]", "gm_db"), ("smallest phase margin [deg]", "pm_deg"),
                            ("smallest delay margin [s]", "dm_s"), ("largest closed-loop real part [1/s]", "cl_max_real")):
             lines.append(f"- {label}: {_where(case.worst[key], coords, units)}; in the envelope: "
                          f"{_where(case.worst_in_envelope[key], coords, units)}")

@@ -229,26 +229,37 @@ def training_envelope(problem: Any, p: Any, points: OperatingPoints) -> Envelope
     return Envelope(points.map_axes, np.stack([np.asarray(c[a], float) for a in points.map_axes], 1))
 
 
-def _meets(pt: FrozenPoint) -> bool:
+def meets_reference(pt: FrozenPoint, *, upper_only: bool = False) -> bool:
+    """A stable frozen loop with GM >= 6 dB and PM >= 30 deg. The gain margin is the loop gain's
+    change, up or down, that makes the loop unstable: ``gm_db`` is the crossover closest to 0 dB, a
+    negative value a *lower* margin (an open-loop unstable airframe, or the integrator's phase lag,
+    makes the loop unstable when its gain falls), and the reference asks ``|gm_db| >= 6``, i.e. a
+    6 dB change either way. ``upper_only``: the reading before issue #21, which counted every lower
+    margin as failing however far it was (kept to report both)."""
     gm, pm = pt.margins.gm_db, pt.margins.pm_deg
-    return pt.stable and (gm is None or gm >= GM_REF_DB) and (pm is None or pm >= PM_REF_DEG)
+    gm_ok = gm is None or (gm >= GM_REF_DB if upper_only else abs(gm) >= GM_REF_DB)
+    return pt.stable and gm_ok and (pm is None or pm >= PM_REF_DEG)
 
 
 def worst(rows: Sequence[FrozenPoint], coords: Sequence[str]) -> dict[str, Any]:
-    """The worst point per measure (smallest GM, PM, delay margin among the points with a stable closed loop;
-    largest closed-loop real part among all) with its coordinates, and the share of points meeting GM >= 6 dB,
-    PM >= 30 deg with a stable closed loop."""
+    """The worst point per measure (smallest GM in magnitude, smallest PM and delay margin among the
+    points with a stable closed loop; largest closed-loop real part among all) with its coordinates, and
+    the share of points meeting the reference (:func:`meets_reference`; ``share_meeting_reference_upper_only``:
+    the reading that fails every lower gain margin)."""
     out: dict[str, Any] = {}
     for key, sign in (("gm_db", 1), ("pm_deg", 1), ("dm_s", 1), ("cl_max_real", -1)):
         # margins of an unstable frozen loop mean nothing: they are taken over the stable points
-        vals = [(sign * r.value(key), i) for i, r in enumerate(rows)
+        size = abs if key == "gm_db" else (lambda v: v)
+        vals = [(sign * size(r.value(key)), i) for i, r in enumerate(rows)
                 if r.value(key) is not None and (r.stable or key == "cl_max_real")]
         if vals:
             i = min(vals)[1]
             out[key] = {"value": rows[i].value(key), **{c: rows[i].coords[c] for c in coords}, "K": rows[i].K}
         else:
             out[key] = None
-    out["share_meeting_reference"] = float(np.mean([_meets(r) for r in rows])) if rows else None
+    out["share_meeting_reference"] = float(np.mean([meets_reference(r) for r in rows])) if rows else None
+    out["share_meeting_reference_upper_only"] = (float(np.mean([meets_reference(r, upper_only=True) for r in rows]))
+                                                 if rows else None)
     out["n_points"] = len(rows)
     out["n_unstable"] = int(sum(1 for r in rows if r.cl_max_real is not None and r.cl_max_real >= 0))
     out["n_trim_failed"] = int(sum(1 for r in rows if not r.trim_converged))
