@@ -484,3 +484,20 @@ def test_robust_case_and_validation_model():
     assert settings.peaks == ["delta", "delta_dot", "alpha"]
     with pytest.raises(cfgmod.ConfigError, match=r"unknown problem.scenarios.uncertainty name\(s\) \['cx_scale'\]"):
         cfgmod.build_problem(cfgmod.load("missile", "robust").replace(problem={"scenarios": {"uncertainty": {"cx_scale": [0.9, 1.1]}}}))
+
+
+def test_signoff_case():
+    """Case signoff (issue #21): 324 scenarios (the grid with small commands, 3 airframes each), the
+    frozen-loop margin requirements over the analysis box's low- and mid-alpha region, one mining round."""
+    from ctpg.model.requirements import Margins
+    from ctpg.runs import config as cfgmod
+
+    cfg = cfgmod.load("missile", "signoff")
+    prob = cfgmod.build_problem(cfg)
+    assert len(prob.scenarios) == 3 * 108 and prob.theta.shape == (324, 5) and np.ptp(prob.theta[:, 2]) > 0.3
+    assert sorted(set(prob.scenarios.labels["az_cmd"])) == [-100.0, -60.0, -30.0, -10.0, 0.0, 10.0, 30.0, 60.0, 100.0]
+    frozen, unstable = prob.requirements
+    assert isinstance(frozen, Margins) and (frozen.gm_db, frozen.pm_deg, frozen.hard) == (6.0, 30.0, True)
+    assert len(frozen.at.t) == 8 * 6 * 3 and len(unstable.at.t) == 5 * 2 * 3 and (unstable.gm_db, unstable.pm_deg) == (4.0, 25.0)
+    assert max(frozen.at.coords["mach"]) == 2.7 and min(unstable.at.coords["mach"]) == 2.9
+    assert cfg.mining.rounds == 1 and cfg.adam.batch == 64 and "signoff" in ms.SYSTEM.cases
