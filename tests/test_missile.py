@@ -501,3 +501,10 @@ def test_signoff_case():
     assert len(frozen.at.t) == 8 * 6 * 3 and len(unstable.at.t) == 5 * 2 * 3 and (unstable.gm_db, unstable.pm_deg) == (4.0, 25.0)
     assert max(frozen.at.coords["mach"]) == 2.7 and min(unstable.at.coords["mach"]) == 2.9
     assert cfg.mining.rounds == 1 and cfg.adam.batch == 64 and "signoff" in ms.SYSTEM.cases
+    # the ablations' switches: no requirements (an empty array replaces the tables), the nominal airframe (copies = 0)
+    off = cfg.replace(problem={"scenarios": {"copies": 0}})
+    nominal = cfgmod.build_problem(off)
+    assert len(nominal.scenarios) == 108 and np.all(nominal.theta == 1.0)
+    assert cfgmod.from_dict({**cfgmod.read_toml_text(cfgmod.to_toml(cfg)), "requirements": []}).requirements == ()
+    with pytest.raises(cfgmod.ConfigError, match=r"problem.scenarios.copies: expected an integer >= 0"):
+        cfgmod.build_problem(cfg.replace(problem={"scenarios": {"copies": -1}}))

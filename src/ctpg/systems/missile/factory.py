@@ -117,6 +117,8 @@ class ScenariosSection:
     plant_params: dict[str, Any] = dataclasses.field(default_factory=dict)  # name -> list of values (grid axes)
     #: robust design: plant parameters drawn uniformly, name -> [low, high], ``copies`` draws per grid point
     uncertainty: dict[str, Any] = dataclasses.field(default_factory=dict)
+    #: ``0``: the nominal airframe only, the ``uncertainty`` table ignored (a file merged over a robust
+    #: case switches its uncertainty off so; tables merge and cannot be emptied)
     copies: int = 1
     uncertainty_seed: int = 0
 
@@ -163,6 +165,8 @@ def from_config(
         if not (isinstance(value, list) and len(value) == 2 and all(isinstance(v, int | float) for v in value)):
             raise ConfigError(f"problem.scenarios.uncertainty.{key}: expected [low, high], got {value!r}")
     MissilePlant.parameters.check({k: v for k, v in sc.uncertainty.items()}, "problem.scenarios.uncertainty")
+    if not (isinstance(sc.copies, int) and sc.copies >= 0):
+        raise ConfigError(f"problem.scenarios.copies: expected an integer >= 0 (0: the nominal airframe only), got {sc.copies!r}")
     if any(v <= 0 for v in sc.V0):
         raise ConfigError(f"problem.scenarios.V0: speeds must be positive, got {sc.V0}")
     if structure not in ("three_loop", "lpv"):

@@ -60,8 +60,8 @@ def scenario_grid(
 
 def robust_scenarios(grid: Scenarios, section: Any) -> Scenarios:
     """``grid`` with ``section.copies`` uncertainty draws per point (:meth:`Scenarios.with_sampled_params`);
-    ``grid`` itself when ``section.uncertainty`` is empty."""
-    if not section.uncertainty:
+    ``grid`` itself when ``section.uncertainty`` is empty or ``section.copies`` is 0."""
+    if not section.uncertainty or section.copies == 0:
         return grid
     ranges = {k: (float(v[0]), float(v[1])) for k, v in section.uncertainty.items()}
     return grid.with_sampled_params(ranges, section.copies, section.uncertainty_seed)
