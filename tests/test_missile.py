@@ -487,20 +487,20 @@ def test_robust_case_and_validation_model():
 
 
 def test_signoff_case():
-    """Case signoff (issue #21): 324 scenarios (the grid with small commands, 3 airframes each), the
-    frozen-loop margin requirements over the analysis box's low- and mid-alpha region, one mining round."""
+    """Case signoff (issue #21): 324 scenarios (the paper's grid, 3 airframes each), hard frozen-loop
+    margin requirements at low alpha (6 dB / 30 deg; 4 dB / 25 deg at Mach 2.9), one mining round."""
     from ctpg.model.requirements import Margins
     from ctpg.runs import config as cfgmod
 
     cfg = cfgmod.load("missile", "signoff")
     prob = cfgmod.build_problem(cfg)
     assert len(prob.scenarios) == 3 * 108 and prob.theta.shape == (324, 5) and np.ptp(prob.theta[:, 2]) > 0.3
-    assert sorted(set(prob.scenarios.labels["az_cmd"])) == [-100.0, -60.0, -30.0, -10.0, 0.0, 10.0, 30.0, 60.0, 100.0]
+    np.testing.assert_array_equal(prob.scenarios.x0[::3], ms.scenario_grid().x0)
     frozen, unstable = prob.requirements
     assert isinstance(frozen, Margins) and (frozen.gm_db, frozen.pm_deg, frozen.hard) == (6.0, 30.0, True)
-    assert len(frozen.at.t) == 8 * 6 * 3 and len(unstable.at.t) == 5 * 2 * 3 and (unstable.gm_db, unstable.pm_deg) == (4.0, 25.0)
-    assert max(frozen.at.coords["mach"]) == 2.7 and min(unstable.at.coords["mach"]) == 2.9
-    assert cfg.mining.rounds == 1 and cfg.adam.batch == 64 and "signoff" in ms.SYSTEM.cases
+    assert len(frozen.at.t) == 2 * 3 * 3 and len(unstable.at.t) == 2 * 3 and (unstable.gm_db, unstable.pm_deg) == (4.0, 25.0)
+    assert max(frozen.at.coords["mach"]) == 2.6 and set(unstable.at.coords["mach"]) == {2.9}
+    assert cfg.mining.rounds == 1 and (cfg.adam.batch, cfg.bfgs.iterations) == (0, 60) and "signoff" in ms.SYSTEM.cases
     # the ablations' switches: no requirements (an empty array replaces the tables), the nominal airframe (copies = 0)
     off = cfg.replace(problem={"scenarios": {"copies": 0}})
     nominal = cfgmod.build_problem(off)
