@@ -130,8 +130,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     if "final_J" not in summ:  # another process than 0 of a multi-process run: process 0 reports
         return EXIT_INTERRUPTED if summ["interrupted"] else 0
     print(f"run directory: {out}")
-    print(f"final J = {summ['final_J']:.6f}, best J = {summ['best_J']:.6f}, {summ['iterations']} iterations, "
-          f"{summ['total_wall_s']:.1f} s (+{summ['compile_s']:.1f} s compile), {summ['per_iteration_s']:.3f} s/it, "
+    num = lambda v, spec: "none" if v is None else format(v, spec)  # None: interrupted before the first evaluation
+    print(f"final J = {num(summ['final_J'], '.6f')}, best J = {num(summ['best_J'], '.6f')}, {summ['iterations']} iterations, "
+          f"{num(summ['total_wall_s'], '.1f')} s (+{num(summ['compile_s'], '.1f')} s compile), "
+          f"{num(summ['per_iteration_s'], '.3f')} s/it, "
           f"{summ['iterations_with_failures']} iterations with failed scenarios, {summ['function_evaluations']} evaluations")
     if "target_J" in summ:
         hit = summ["evaluations_to_target"]
