@@ -106,3 +106,19 @@ def test_the_command_line_mines_from_a_mining_table(tmp_path, capsys):
     cfg.write_text("[mining]\nadd = 0\n")
     assert cli.main(["train", "pendulum", "--config", str(cfg), "--out", str(tmp_path / "bad"), "--no-progress"]) == 2
     assert "mining.add: must be an integer >= 1" in capsys.readouterr().err
+
+
+def test_an_unknown_range_name_is_refused_before_training_starts(problem, tmp_path, capsys):
+    from ctpg.cli import main as cli
+
+    seen = []
+    bad = Mining(rounds=1, falsify_budget=4, add=1, ranges={"theta_typo": [0.0, 1.0]})
+    with pytest.raises(ValidationError, match="mining.ranges: unknown name 'theta_typo'"):
+        ctpg.tune(problem, phases=PHASES, mining=bad, callback=lambda rec, st: seen.append(rec))
+    assert seen == []  # refused before the first iterate, not when round 1 ends
+    cfg = tmp_path / "m.toml"
+    cfg.write_text("[mining]\nrounds = 1\n[mining.ranges]\ntheta_typo = [0.0, 1.0]\n")
+    out = tmp_path / "run"
+    assert cli.main(["train", "pendulum", "--config", str(cfg), "--out", str(out), "--no-progress", "--no-figures"]) == 2
+    assert "mining.ranges: unknown name 'theta_typo'" in capsys.readouterr().err
+    assert not (out / "history.csv").exists()

@@ -32,6 +32,11 @@ class AbstractMining(abc.ABC):
         """The scenarios to add (rows, failures first), computed from ``problem`` and ``p`` alone (a
         resume makes the same ones)."""
 
+    @abc.abstractmethod
+    def check(self, problem: Problem) -> None:
+        """Raise a named error if this mining cannot run on ``problem`` (called before training starts,
+        so that a bad name is not found only when the first round ends)."""
+
 
 def with_mined(problem: Problem, rows: Sequence[Mapping[str, Any]]) -> Problem:
     """``problem`` with the mined ``rows`` appended to its scenarios (labels the rows lack and plant

@@ -93,7 +93,8 @@ def tune(
         :class:`ctpg.optimise.records.TrainResult` (``interrupted`` after Ctrl-C).
 
     Raises:
-        ValueError: a resume with other phases than the run's, a non-finite ``target_J``.
+        ValueError: a resume with other phases than the run's, a non-finite ``target_J``; whatever
+            ``mining.check`` raises for a mining that cannot run on the problem (before anything runs).
         TypeError: a phase that is not a :class:`ctpg.optimise.phases.AbstractPhase`.
     """
     method = Interpolating() if method is None else method
@@ -104,6 +105,8 @@ def tune(
         stop = [ob.iterate(rec, st) for ob in observers]
         return any(stop) or (bool(callback(rec, st)) if callback is not None else False)
 
+    if mining is not None:
+        mining.check(problem)
     start = np.asarray(problem.p0 if p0 is None else p0, dtype=float)
     trained = with_mined(problem, getattr(state, "mined", None) or [])  # a resumed run's ensemble, as it was
     if trained is not problem:

@@ -47,6 +47,14 @@ class Mining(AbstractMining):
     def bounds(self, problem: Problem) -> dict[str, tuple[float, float]]:
         return {k: (float(v[0]), float(v[1])) for k, v in self.ranges.items()} or default_settings(problem).bounds
 
+    def check(self, problem: Problem) -> None:
+        """Every name of the ranges must be a scenario label, plant parameter, state or reference of ``problem``.
+
+        Raises:
+            ValidationError: naming ``mining.ranges`` and the unknown name.
+        """
+        roles(problem, list(self.bounds(problem)), "mining.ranges")
+
     def find(self, problem: Problem, p: np.ndarray, round: int) -> list[dict[str, Any]]:
         bounds = self.bounds(problem)
         seed = self.seed + round
