@@ -55,10 +55,12 @@ def test_train_writes_every_artefact(trained):
 @pytest.mark.slow
 def test_interrupted_and_resumed_train_has_the_same_history(tmp_path, trained, small_config):
     out = tmp_path / "resumed"
-    args = ["train", "missile", "--config", small_config, "--adam-iters", "4", "--bfgs-iters", "3", "--out", str(out), "--no-progress"]
+    # no figures (the fixture's run has them; test_plot_regenerates_figures): the history and parameters are the point
+    args = ["train", "missile", "--config", small_config, "--adam-iters", "4", "--bfgs-iters", "3", "--out", str(out), "--no-progress",
+            "--no-figures"]
     assert cli.main(args + ["--stop-after", "3"]) == 0
     assert len(rundir.read_history(out / "history.csv")) == 3
-    assert cli.main(["train", "missile", "--resume", "--out", str(out), "--no-progress"]) == 0
+    assert cli.main(["train", "missile", "--resume", "--out", str(out), "--no-progress", "--no-figures"]) == 0
     a = rundir.read_history(out / "history.csv")
     b = rundir.read_history(trained / "history.csv")
     assert [(r.phase, r.J, r.grad_norm, r.n_failed) for r in a] == [(r.phase, r.J, r.grad_norm, r.n_failed) for r in b]
@@ -121,13 +123,24 @@ def test_plot_regenerates_figures(trained, capsys):
 
 
 @pytest.mark.slow
-def test_reproduce_writes_the_table(tmp_path, small_config, capsys):
+def test_reproduce_writes_the_table(tmp_path, trained, small_config, capsys):
+    """The base case is the module's finished run (the same config), which reproduce takes as done in an
+    earlier call rather than training it again; the other two cases are trained here."""
+    import shutil
+
+    shutil.copytree(trained, tmp_path / "base")
+    before = (tmp_path / "base" / "history.csv").read_text()
     rc = cli.main(["reproduce", "--out", str(tmp_path), "--config", small_config, "--adam-iters", "1", "--bfgs-iters", "1",
                    "--no-progress"])
     assert rc == 0
     table = (tmp_path / "table.md").read_text()
     for text in ("1.993292", "0.866841", "1.744865", "4.756", "10.137", "final cost J*", "time per iteration"):
         assert text in table
+    assert (tmp_path / "base" / "history.csv").read_text() == before  # not trained again
+    row = next(line for line in table.splitlines() if line.startswith("| number of iterations |"))
+    assert row.count("8 (4 Adam + 3 BFGS + init)") == 1 and "3 (1 Adam + 1 BFGS + init)" in row, row  # discrete: the caps given
+    for case in ("unscaled", "discrete"):
+        assert json.loads((tmp_path / case / "summary.json").read_text())["finished"], case
     assert (tmp_path / "learning_curves.png").stat().st_size > 10_000
     assert (tmp_path / "base_gain_surfaces.png").exists()
     # the paper's three cases only, not the baselines and other structures shipped beside them
@@ -205,7 +218,8 @@ def test_train_with_a_schedule_and_a_target(tmp_path, capsys, small_config):
     cfg = tmp_path / "target.toml"
     cfg.write_text(open(small_config).read() + "[training]\ntarget_J = 1e9\n")
     out = tmp_path / "fast"
-    assert cli.main(["train", "missile", "--schedule", "fast", "--config", str(cfg), "--out", str(out), "--no-progress"]) == 0
+    assert cli.main(["train", "missile", "--schedule", "fast", "--config", str(cfg), "--out", str(out), "--no-progress",
+                     "--no-figures"]) == 0
     summ = json.loads((out / "summary.json").read_text())
     assert (summ["schedule"], summ["target_J"], summ["evaluations_to_target"]) == ("fast", 1e9, 1)
     assert summ["stop_reasons"] == ["init: target J reached"] and summ["finished"] and summ["iterations"] == 1

@@ -34,7 +34,10 @@ def blowup_problem(x0s, bound=1e3):
 
 @pytest.fixture(scope="module")
 def with_and_without():
-    return blowup_problem([0.2, 2.0, -0.5]), blowup_problem([0.2, -0.5])
+    """The ensemble with the diverging scenario (x0 = 2) and, as the healthy reference, the same
+    size with it replaced by another healthy one (x0 = 0.3): the scenarios are the compiled
+    program's arguments, so the reference is the same program (a compile-cache hit, not a compile)."""
+    return blowup_problem([0.2, 2.0, -0.5]), blowup_problem([0.2, -0.5, 0.3])
 
 
 @pytest.mark.slow
@@ -52,15 +55,20 @@ def test_diverging_scenario_is_cut_off_penalised_and_counted(with_and_without, n
     assert int(ps.fwd_accepted[1] + ps.fwd_rejected[1]) < 0.2 * full.solver.max_steps
     assert float(ps.cost[1]) == PENALTY and np.all(np.asarray(ps.grad[1]) == 0.0)
     assert np.all(np.isfinite(np.asarray(a.grad))) and np.isfinite(float(a.J))
-    # the rest of the ensemble is unaffected: same per-scenario costs and gradients
-    np.testing.assert_allclose(np.asarray(ps.cost)[[0, 2]], np.asarray(b.per_scenario.cost), rtol=1e-12)
-    np.testing.assert_allclose(np.asarray(ps.grad)[[0, 2]], np.asarray(b.per_scenario.grad), rtol=1e-12)
-    # and the mean: (sum of healthy)/3 + penalty/3 + R, gradient (sum of healthy)/3 + dR
+    # the rest of the ensemble is unaffected: same per-scenario costs and gradients as in the healthy one
+    bs = b.per_scenario
+    assert b.n_failed == 0
+    np.testing.assert_allclose(np.asarray(ps.cost)[[0, 2]], np.asarray(bs.cost)[[0, 1]], rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(ps.grad)[[0, 2]], np.asarray(bs.grad)[[0, 1]], rtol=1e-12)
+    # and the means: (sum of healthy)/3 + penalty/3 + R, gradient (sum of healthy)/3 + dR, the healthy
+    # costs and gradients from the other ensemble (whose own mean is checked the same way)
     w = float(np.asarray(p)[0])
     dR = 2 * REG * w
-    g_healthy_sum = 2 * (float(b.grad[0]) - dR)
+    assert float(b.grad[0]) == pytest.approx(float(np.sum(np.asarray(bs.grad)[:, 0])) / 3 + dR, rel=1e-12)
+    assert float(b.J) == pytest.approx(float(np.sum(np.asarray(bs.cost))) / 3 + REG * w**2, rel=1e-12)
+    g_healthy_sum = float(np.sum(np.asarray(bs.grad)[:2, 0]))
     assert float(a.grad[0]) == pytest.approx(g_healthy_sum / 3 + dR, rel=1e-12)
-    J_healthy_sum = 2 * (float(b.J) - REG * w**2)
+    J_healthy_sum = float(np.sum(np.asarray(bs.cost)[:2]))
     assert float(a.J) == pytest.approx((J_healthy_sum + PENALTY) / 3 + REG * w**2, rel=1e-12)
 
 

@@ -3,7 +3,9 @@
 A small pendulum run (checkpoint every iteration) is the subject: killed with SIGKILL at
 random iterations and resumed, stopped with SIGTERM or SIGINT, resumed with flags that
 contradict its recorded config, extended after it finished, and locked by a live process.
-Every resumed history is compared bit for bit with the uninterrupted one.
+Every resumed history is compared bit for bit with the uninterrupted one. The runs finished in
+this process draw no figures (``--no-figures``: about 5 s a run here, and none is looked at) but the
+one resumed after SIGKILL, so that a resumed run's figures are still drawn end to end once.
 """
 
 import json
@@ -44,7 +46,7 @@ def history(run):
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory, small_config):
-    return trained_run(tmp_path_factory, ["pendulum", "--config", small_config])
+    return trained_run(tmp_path_factory, ["pendulum", "--config", small_config, "--no-figures"])
 
 
 def start(out, small_config):
@@ -97,7 +99,7 @@ def test_sigterm_and_sigint_checkpoint_and_exit_130(tmp_path, small_config, refe
     assert len(history(out)) == n + 1 and n >= 4  # every iterate up to the last (index n) was saved
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] and not summary["finished"]
-    assert cli.main(["train", "pendulum", "--resume", "--out", str(out), "--no-progress"]) == 0
+    assert cli.main(["train", "pendulum", "--resume", "--out", str(out), "--no-progress", "--no-figures"]) == 0
     assert history(out) == history(reference)
 
 
@@ -144,7 +146,8 @@ def test_an_interrupt_at_a_random_moment_stops_the_run(tmp_path, small_config):
 @pytest.mark.slow
 def test_resume_refuses_contradicting_flags_and_extends_a_finished_run(tmp_path, capsys, small_config, reference):
     out = tmp_path / "short"
-    assert cli.main(["train", "pendulum", "--config", small_config, "--bfgs-iters", "8", "--out", str(out), "--no-progress"]) == 0
+    assert cli.main(["train", "pendulum", "--config", small_config, "--bfgs-iters", "8", "--out", str(out), "--no-progress",
+                     "--no-figures"]) == 0
     capsys.readouterr()
     for problem, flags, text in (("pendulum", ["--seed", "3"], "--seed 3 (the run has 0)"),
                                  ("pendulum", ["--method", "direct"], "--method direct"),
@@ -155,12 +158,12 @@ def test_resume_refuses_contradicting_flags_and_extends_a_finished_run(tmp_path,
         assert "refused" in err and text in err and "Traceback" not in err
     # the BFGS phase stopped at its cap of 8; 12 more iterations give the uninterrupted run with 20
     assert json.loads((out / "summary.json").read_text())["stop_reasons"] == ["adam: iteration cap", "bfgs: iteration cap"]
-    assert cli.main(["train", "pendulum", "--resume", "--bfgs-iters", "20", "--out", str(out), "--no-progress"]) == 0
+    assert cli.main(["train", "pendulum", "--resume", "--bfgs-iters", "20", "--out", str(out), "--no-progress", "--no-figures"]) == 0
     assert history(out) == history(reference)
     assert "iterations = 20" in (out / "config.toml").read_text().split("[bfgs]")[1]
     # a resume that has nothing to run (Adam is over, BFGS at its cap) keeps the record of what ran
     recorded = (out / "config.toml").read_text()
-    assert cli.main(["train", "pendulum", "--resume", "--adam-iters", "7", "--out", str(out), "--no-progress"]) == 0
+    assert cli.main(["train", "pendulum", "--resume", "--adam-iters", "7", "--out", str(out), "--no-progress", "--no-figures"]) == 0
     assert (out / "config.toml").read_text() == recorded and history(out) == history(reference)
     assert cli.main(["train", "pendulum", "--config", small_config, "--stop-after", "0", "--out", str(tmp_path / "z")]) == 2
     assert "--stop-after must be >= 1" in capsys.readouterr().err
@@ -170,8 +173,9 @@ def test_resume_refuses_contradicting_flags_and_extends_a_finished_run(tmp_path,
 def test_resume_with_a_phase_turned_off_does_not_crash(tmp_path, small_config):
     """Stopped inside Adam, resumed with --adam-iters 0: Adam is over, BFGS runs from the last iterate."""
     out = tmp_path / "run"
-    assert cli.main(["train", "pendulum", "--config", small_config, "--stop-after", "4", "--out", str(out), "--no-progress"]) == 0
-    assert cli.main(["train", "pendulum", "--resume", "--adam-iters", "0", "--out", str(out), "--no-progress"]) == 0
+    assert cli.main(["train", "pendulum", "--config", small_config, "--stop-after", "4", "--out", str(out), "--no-progress",
+                     "--no-figures"]) == 0
+    assert cli.main(["train", "pendulum", "--resume", "--adam-iters", "0", "--out", str(out), "--no-progress", "--no-figures"]) == 0
     phases = [p for p, *_ in history(out)]
     assert phases[:4] == ["init", "adam", "adam", "adam"] and set(phases[4:]) == {"bfgs"} and len(phases) == 24
 

@@ -222,7 +222,7 @@ def test_the_derivative_in_the_initial_state_matches_the_closed_form(lqr_tight, 
         assert float(g.cost[j]) == pytest.approx(J(x0), rel=1e-9)
 
 
-_DIRECT: dict = {}
+FD_STEP = 1e-5  # the central differences' step in the scenario's entries
 
 
 def _scenarios_off_nominal(prob):
@@ -230,46 +230,71 @@ def _scenarios_off_nominal(prob):
     return x0s, rs, thetas * np.array([[1.3, 0.7], [0.8, 1.4]])
 
 
-def _direct_reference(cache, p):
-    """Direct's scenario derivatives, computed once for the module's methods to be compared with."""
-    if "ref" not in _DIRECT:
+def _with_differences(x0s, rs, thetas):
+    """The scenarios, then for each of them and each entry of its x0, r and theta the scenario with
+    that entry moved up and then down by FD_STEP: one batch (x0s, rs, thetas), and the rows of each
+    pair, ``pairs[j][k]`` for scenario j and argument k (x0, r, theta), one (up, down) per entry."""
+    args = [np.array(a, float) for a in (x0s, rs, thetas)]
+    rows = [list(a) for a in args]
+    pairs = []
+    for j in range(len(x0s)):
+        pairs.append([])
+        for k, a in enumerate(args):
+            pairs[j].append([])
+            for i in range(a.shape[1]):
+                for sign in (1.0, -1.0):
+                    moved = [b[j].copy() for b in args]
+                    moved[k][i] += sign * FD_STEP
+                    for batch, v in zip(rows, moved):
+                        batch.append(v)
+                n = len(rows[0])
+                pairs[j][k].append((n - 2, n - 1))
+    return tuple(np.array(b) for b in rows), pairs
+
+
+_SCENARIO: dict = {}
+
+
+def _scenario_derivatives(cache, p, name):
+    """``name``'s scenario derivatives (:func:`_scenario_grads`) at the two off-nominal scenarios and
+    their central-difference neighbours, one jitted function per method, compiled once for the
+    module: ``(problem, jitted function, batch, pairs, result)``. The differences are of the cost
+    that function returns beside the derivatives, the method's own (its agreement with the cost-only
+    entry point: test_pendulum_gradient_matches_fd_of_own_cost)."""
+    if name not in _SCENARIO:
         prob = cache.problem.with_varying_theta()
-        _DIRECT["ref"] = _scenario_grads(prob, _method("direct"), p, *_scenarios_off_nominal(prob))
-    return _DIRECT["ref"]
+        method = _method(name)
+        fn = jax.jit(jax.vmap(lambda x0, r, th: method.scenario_value_and_grad(prob, jnp.asarray(p), x0, r, th)))
+        batch, pairs = _with_differences(*_scenarios_off_nominal(prob))
+        _SCENARIO[name] = (prob, fn, batch, pairs, fn(*batch))
+    return _SCENARIO[name]
 
 
 @pytest.mark.parametrize("name", ALL)
 def test_the_derivatives_in_the_scenario_match_finite_differences_and_direct(pendulum_tight, pendulum_p, name):
     """The pendulum's cost in its initial state, reference and plant parameters (mass and damping
     scales, set away from nominal), under vmap: central differences of the method's own cost (rel
-    1e-6) and, for the continuous methods, the discretise-then-optimise derivatives (rel 1e-6)."""
-    prob = pendulum_tight.problem.with_varying_theta()
-    x0s, rs, thetas = _scenarios_off_nominal(prob)
-    method = _method(name)
-    g = _scenario_grads(prob, method, pendulum_p, x0s, rs, thetas)
+    1e-6) and, for the continuous methods, the discretise-then-optimise derivatives (rel 1e-6), at
+    the two scenarios and at each of their neighbours."""
+    _, _, _, pairs, g = _scenario_derivatives(pendulum_tight, pendulum_p, name)
     assert np.all(np.asarray(g.status) == 0)
-    cost = jax.jit(lambda x0, r, th: method.cost(prob, jnp.asarray(pendulum_p), x0, r, th).cost)
+    cost = np.asarray(g.cost)
     for j in range(2):
-        args = [x0s[j], rs[j], thetas[j]]
         for k, got in enumerate((g.x0[j], g.r[j], g.theta[j])):
-            fd = []
-            for i in range(args[k].size):
-                e = np.zeros_like(args[k])
-                e[i] = 1e-5
-                up, down = list(args), list(args)
-                up[k], down[k] = args[k] + e, args[k] - e
-                fd.append((float(cost(*up)) - float(cost(*down))) / 2e-5)
+            fd = [(float(cost[up]) - float(cost[down])) / (2 * FD_STEP) for up, down in pairs[j][k]]
             np.testing.assert_allclose(np.asarray(got), fd, rtol=1e-6, atol=1e-9)
     if name != "euler":
-        ref = _direct_reference(pendulum_tight, pendulum_p)
+        ref = _scenario_derivatives(pendulum_tight, pendulum_p, "direct")[-1]
         for a, b in ((g.x0, ref.x0), (g.r, ref.r), (g.theta, ref.theta)):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-10)
 
 
 def test_a_failed_scenario_has_no_derivative_in_the_scenario(pendulum_tight, pendulum_p):
-    prob = pendulum_tight.problem.with_varying_theta().with_(failure_cost=123.0)
-    x0, r, th = (np.asarray(a)[:1] for a in prob.scenario_arrays())
-    x0 = x0 * 0 + 1e7  # outside the valid region from the start
-    g = _scenario_grads(prob, Interpolating(), pendulum_p, x0, r, th)
-    assert int(g.status[0]) != 0 and float(g.cost[0]) == 123.0
-    assert not np.any(np.asarray(g.x0)) and not np.any(np.asarray(g.r)) and not np.any(np.asarray(g.theta))
+    """The first scenario of the batch above moved outside the valid region from the start: its cost is
+    the failure cost and it has no derivatives (the same compiled function, so no new compile)."""
+    prob, fn, (x0s, rs, thetas), _, _ = _scenario_derivatives(pendulum_tight, pendulum_p, "interpolating")
+    x0s = x0s.copy()
+    x0s[0] = 1e7
+    g = fn(x0s, rs, thetas)
+    assert int(g.status[0]) != 0 and float(g.cost[0]) == prob.failure_cost
+    assert not np.any(np.asarray(g.x0[0])) and not np.any(np.asarray(g.r[0])) and not np.any(np.asarray(g.theta[0]))

@@ -6,6 +6,7 @@ closed-loop poles at ``-1 + k^(1/3) e^(+-i pi/3)`` and ``-1 - k^(1/3)`` and goes
 The tracking cost alone wants ``k* = 4.75``; a margin or pole requirement stops ``k`` below that.
 """
 
+import functools
 import math
 
 import control
@@ -101,10 +102,17 @@ def test_unconstrained_optimum(free):
     assert gain(free.p_final) == pytest.approx(4.75, abs=0.01) and free.stop_reasons == ["bfgs: gradient tolerance"]
 
 
+@functools.cache
+def control_gain_bound(gm_db, pm_deg):
+    """The gain at which python-control's disk margin of the loop reaches the disk for (gm_db, pm_deg)
+    (a root search over 20001-point frequency grids, about 6 s: once for the tests that share it)."""
+    a_req = disk_for(gm_db, pm_deg)
+    return so.brentq(lambda k: control_alpha(k)[0] - a_req, 0.5, 7.0, xtol=1e-12)
+
+
 @pytest.mark.parametrize("start", [1.0, 5.0])  # 5.0: beyond k*, violating the requirement
 def test_a_hard_gain_margin_stops_the_gain_at_the_bound_python_control_gives(start):
-    a_req = disk_for(8.0, 30.0)
-    k_max = so.brentq(lambda k: control_alpha(k)[0] - a_req, 0.5, 7.0, xtol=1e-12)
+    k_max = control_gain_bound(8.0, 30.0)
     res = ctpg.tune(lag(start, (ctpg.Margins(8.0, 30.0, at=POINT),)), phases=PHASES)
     assert gain(res.p_final) == pytest.approx(k_max, rel=1e-5)
     last = res.history[-1]

@@ -57,9 +57,11 @@ def test_user_problem_trains_from_its_factory_path(user_run):
 @pytest.mark.slow
 def test_user_problem_resumes_with_an_identical_history(tmp_path, user_run, small_config):
     out = tmp_path / "resumed"
-    assert cli.main(["train", SPEC, "--config", small_config, "--out", str(out), "--no-progress", "--stop-after", "6"]) == 0
+    # no figures (user_run's are checked above): the resumed history and parameters are the point
+    assert cli.main(["train", SPEC, "--config", small_config, "--out", str(out), "--no-progress", "--no-figures",
+                     "--stop-after", "6"]) == 0
     assert len(rundir.read_history(out / "history.csv")) == 6  # stopped inside the BFGS phase
-    assert cli.main(["train", SPEC, "--resume", "--out", str(out), "--no-progress"]) == 0
+    assert cli.main(["train", SPEC, "--resume", "--out", str(out), "--no-progress", "--no-figures"]) == 0
     a, b = rundir.read_history(out / "history.csv"), rundir.read_history(user_run / "history.csv")
     assert [(r.phase, r.J, r.grad_norm, r.n_failed) for r in a] == [(r.phase, r.J, r.grad_norm, r.n_failed) for r in b]
     np.testing.assert_array_equal(np.load(out / "params_best.npy"), np.load(user_run / "params_best.npy"))
