@@ -488,8 +488,9 @@ def test_robust_case_and_validation_model():
 
 def test_signoff_case():
     """Case signoff (issue #21): 324 scenarios (the paper's grid, 3 airframes each), hard frozen-loop
-    margin requirements at low alpha (6 dB / 30 deg; 4 dB / 25 deg at Mach 2.9), one mining round."""
-    from ctpg.model.requirements import Margins
+    margin requirements at low alpha (6 dB / 30 deg; at Mach 2.7 to 2.9 a disk skewed toward gain
+    decrease that guarantees a 6 dB lower margin), 7 augmented-Lagrangian rounds, no mining."""
+    from ctpg.model.requirements import Margins, disk_gain_phase
     from ctpg.runs import config as cfgmod
 
     cfg = cfgmod.load("missile", "signoff")
@@ -498,9 +499,14 @@ def test_signoff_case():
     np.testing.assert_array_equal(prob.scenarios.x0[::3], ms.scenario_grid().x0)
     frozen, unstable = prob.requirements
     assert isinstance(frozen, Margins) and (frozen.gm_db, frozen.pm_deg, frozen.hard) == (6.0, 30.0, True)
-    assert len(frozen.at.t) == 2 * 3 * 3 and len(unstable.at.t) == 2 * 3 and (unstable.gm_db, unstable.pm_deg) == (4.0, 25.0)
-    assert max(frozen.at.coords["mach"]) == 2.6 and set(unstable.at.coords["mach"]) == {2.9}
-    assert cfg.mining.rounds == 1 and (cfg.adam.batch, cfg.bfgs.iterations) == (0, 60) and "signoff" in ms.SYSTEM.cases
+    assert len(frozen.at.t) == 2 * 3 * 3 and len(unstable.at.t) == 2 * 3 * 3
+    assert (unstable.gm_db, unstable.pm_deg, unstable.skew) == (4.44, 30.0, -0.5)
+    assert max(frozen.at.coords["mach"]) == 2.6 and set(unstable.at.coords["mach"]) == {2.7, 2.8, 2.9}
+    # the skewed disk guarantees a lower gain margin of 6 dB (the sign-off's) and 30 deg of phase
+    g_min, _, pm = disk_gain_phase(float(unstable.alpha_required[0]), -0.5)
+    assert -20 * np.log10(g_min) >= 6.0 and pm >= 30.0
+    assert cfg.mining.rounds == 0 and cfg.constraints.rounds == 7 and (cfg.adam.batch, cfg.bfgs.iterations) == (0, 60)
+    assert "signoff" in ms.SYSTEM.cases
     # the ablations' switches: no requirements (an empty array replaces the tables), the nominal airframe (copies = 0)
     off = cfg.replace(problem={"scenarios": {"copies": 0}})
     nominal = cfgmod.build_problem(off)
