@@ -599,11 +599,4 @@ def build(cfg: ExperimentConfig, *, method: str | None = None) -> Built:
         base = resolve_system(cfg.experiment.problem).validation
         settings = default_settings(problem) if base is None else section_from_dict(ValidationSettings, base, "validation")
         mining = dataclasses.replace(mining, ranges={k: list(v) for k, v in settings.ranges.items()})
-    if mining is not None:
-        from ctpg.signoff.montecarlo import ValidationError
-
-        try:
-            mining.check(problem)
-        except ValidationError as exc:
-            raise ConfigError(str(exc)) from None
     return Built(problem, gradient_method(cfg, method), phases, cfg.constraints, mining)
