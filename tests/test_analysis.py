@@ -272,12 +272,44 @@ def test_missile_trim_failure_is_reported_not_raised(missile_base):
     ({"mach": []}, "trim grid.mach: must be a non-empty list"),
     ({"h": [5000.0, 5000.0]}, "trim grid.h: must be strictly increasing"),
     ({"alpha_deg": [-5.0, 5.0]}, "trim grid.alpha_deg: must be >= 0"),
-    ({"speed": [1.0]}, "unknown axis \\['speed'\\]"),
+    ({"speed": [1.0]}, "unknown axis \\['speed'\\]; the axes: h, mach, alpha_deg, ca_scale, cn_scale, cm_scale"),
+    ({"cm_scale": [1.2, 0.8]}, "trim grid.cm_scale: must be strictly increasing"),
 ])
 def test_missile_bad_grid_is_named(missile_base, grid, needle):
     prob, p = missile_base
     with pytest.raises(AnalysisError, match=needle):
         operating_points(missile_system.SYSTEM, prob, p, grid)
+
+
+@pytest.mark.slow
+def test_missile_points_at_an_off_nominal_airframe_are_that_airframes_equilibria(missile_base):
+    """Plant-parameter axes in the grid: the points are trimmed and analysed at that airframe, also on a problem whose
+    scenarios all fly the nominal one (folded in as a constant); the same numbers as where nothing is folded."""
+    from ctpg.systems import missile as m
+
+    prob, p = missile_base
+    at = {"h": [6500.0], "mach": [2.0], "alpha_deg": [2.0]}
+    pts = operating_points(missile_system.SYSTEM, prob, p, {**at, "cn_scale": [1.2], "cm_scale": [0.8]})
+    theta = np.array([1.0, 1.2, 0.8, 1.0, 1.0])  # (ca, cn, cm, wa, za)_scale
+    np.testing.assert_array_equal(pts.theta, [theta])
+    assert pts.converged.all() and pts.coords["cm_scale"].tolist() == [0.8] and pts.map_axes == ("alpha_deg", "mach", "h")
+    assert "of the airframe cn_scale = 1.2, cm_scale = 0.8" in pts.note
+    varying = prob.with_varying_theta()
+    s, r = jnp.asarray(pts.s[0]), jnp.asarray(pts.r[0])
+    ds, _ = varying.closed_loop(0.0, s, jnp.asarray(p), r, jnp.asarray(theta))
+    ds_nominal, _ = varying.closed_loop(0.0, s, jnp.asarray(p), r, jnp.ones(5))
+    assert np.max(np.abs(np.asarray(ds)[[m.X_ALPHA, m.X_Q]])) < 1e-8  # in equilibrium for this airframe ...
+    assert abs(float(ds_nominal[m.X_ALPHA])) > 1e-3  # ... and not for the nominal one (C_N differs; C_M = 0 at trim)
+    unfolded = prob.with_(scenarios=prob.scenarios.with_sampled_params({"cn_scale": (0.9, 1.1)}, 1, 0))
+    (row,) = analyse(prob, p, pts)
+    (same,) = analyse(unfolded, p, pts)
+    (nominal,) = analyse(prob, p, operating_points(missile_system.SYSTEM, prob, p, at))
+    assert row.cl_max_real == pytest.approx(same.cl_max_real, rel=1e-9, abs=1e-12)
+    assert row.margins.gm_db == pytest.approx(same.margins.gm_db, rel=1e-9)
+    assert abs(row.cl_max_real - nominal.cl_max_real) > 1e-2  # the airframe matters
+    two = operating_points(missile_system.SYSTEM, prob, p, {**at, "cm_scale": [0.8, 1.2]})
+    np.testing.assert_array_equal(two.theta[:, 2], [0.8, 1.2])
+    assert two.map_axes is None  # two airframes: no one map
 
 
 def test_missile_trim_asks_the_structure(missile_base):

@@ -181,6 +181,28 @@ def test_problem_theta_and_unknown_scenario_parameters():
         pendulum_problem(plant_params={"mass_scale": [-1.0]})
 
 
+def test_a_problem_takes_an_off_nominal_theta_through_its_varying_copy():
+    """A problem whose scenarios share one theta folds it in as a constant; asked to evaluate another (an
+    off-nominal operating point), ``taking`` hands the copy that passes theta through, made once."""
+    from ctpg.systems.pendulum import pendulum_problem
+
+    prob = pendulum_problem(theta0=(0.2,), theta_ref=(0.3,))
+    nominal = np.asarray(prob.parameters.nominal, float)
+    assert prob.taking(np.tile(nominal, (3, 1))) is prob and prob.taking(np.zeros((0, 2))) is prob
+    heavy = np.array([[2.0, 1.0]])
+    varying = prob.taking(heavy)
+    assert varying is not prob and prob.taking(heavy) is varying  # kept: its compiled functions are reused
+    x0, r, _ = prob.scenario_arrays()
+    s, p, r = prob.s0(x0[0], r[0]), prob.p0, r[0]
+    folded, _ = prob.closed_loop(0.0, s, p, r, jnp.asarray(heavy[0]))
+    taken, _ = varying.closed_loop(0.0, s, p, r, jnp.asarray(heavy[0]))
+    at_nominal, _ = prob.closed_loop(0.0, s, p, r, jnp.asarray(nominal))
+    np.testing.assert_array_equal(folded, at_nominal)  # the folded problem ignores the theta it is given
+    assert abs(float(taken[1] - at_nominal[1])) > 1e-3  # the copy does not
+    mixed = pendulum_problem(theta0=(0.2,), theta_ref=(0.3,), plant_params={"mass_scale": [0.5, 2.0]})
+    assert mixed.taking(heavy) is mixed  # nothing folded: theta already passes through
+
+
 @pytest.mark.slow
 def test_gradient_with_plant_parameters_away_from_nominal():
     """dJ/dp with per-scenario theta far from nominal: interpolating against direct and against

@@ -220,6 +220,29 @@ def test_requirement_tables_round_trip_and_build_at_the_trimmed_points(tmp_path)
     assert req.alpha_required[0] == pytest.approx(disk_for(6.0, 30.0))
 
 
+def test_a_requirement_at_an_off_nominal_airframe_is_computed_at_that_airframe(tmp_path):
+    """``at`` may name plant parameters (an airframe corner): the requirement's points carry them, and its measures are
+    those of that airframe's frozen loops (poles against python-control's, via the analysis), not the nominal one's,
+    though the problem's own scenarios all fly the nominal airframe."""
+    from ctpg.runs import config as cfgmod
+    from ctpg.signoff.margins import analyse
+    from ctpg.signoff.operating_points import operating_points
+    from ctpg.systems import missile as missile_system
+
+    f = tmp_path / "r.toml"
+    corner = "at = { alpha_deg = [0.0, 2.0], mach = [2.0], h = [6500.0], cn_scale = [1.2], cm_scale = [0.8] }"
+    f.write_text(MISSILE_REQ.replace("at = { alpha_deg = [0.0, 2.0], mach = [2.4], h = [5000.0] }", corner))
+    pr = cfgmod.build_problem(cfgmod.load("missile", None, f))
+    (req,) = pr.requirements
+    np.testing.assert_array_equal(req.at.theta, [[1.0, 1.2, 0.8, 1.0, 1.0]] * 2)
+    (v,) = evaluate_requirements(pr, pr.p0)
+    rows = analyse(pr, pr.p0, req.at)
+    np.testing.assert_allclose(v.measures["abscissa"], [r.cl_max_real for r in rows], rtol=1e-8)
+    nominal = analyse(pr, pr.p0, operating_points(missile_system.SYSTEM, pr, pr.p0, {"alpha_deg": [0.0, 2.0], "mach": [2.0],
+                                                                                      "h": [6500.0]}))
+    assert np.max(np.abs(v.measures["abscissa"] - [r.cl_max_real for r in nominal])) > 1e-2
+
+
 @pytest.mark.slow
 def test_train_and_analyse_a_missile_run_with_a_requirement(tmp_path, capsys):
     import json

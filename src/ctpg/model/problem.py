@@ -456,6 +456,20 @@ class Problem:
         object.__setattr__(new, "_uniform_theta", None)
         return new
 
+    def taking(self, theta: Any) -> Problem:
+        """The problem that evaluates the plant at the given ``theta`` (rows of plant parameters, e.g. of
+        operating points at an off-nominal airframe): this one, unless every scenario shares one vector
+        (folded in as a constant by :meth:`_theta`) and ``theta`` holds another, then its
+        :meth:`with_varying_theta` copy, made once and kept, so that its compiled functions are too."""
+        theta = np.asarray(theta, float)
+        if self._uniform_theta is None or not theta.size or np.all(theta == np.asarray(self._uniform_theta, float)):
+            return self
+        varying = self.__dict__.get("_varying")
+        if varying is None:
+            varying = self.with_varying_theta()
+            object.__setattr__(self, "_varying", varying)
+        return varying
+
     # ------------------------------------------------------------------ checks
     def _check_requirements(self) -> None:
         reqs = tuple(self.requirements)

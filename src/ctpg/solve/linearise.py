@@ -213,6 +213,7 @@ def linearise_many(problem: Any, p: Any, t: Any, s: Any, r: Any, theta: Any = No
     Jacobians are computed by one compiled ``jax.vmap``; the state-space objects per point."""
     scheduled = _check_gains(gains)
     t, s, r, theta = _points(problem, t, s, r, theta)
+    problem = problem.taking(theta)  # an off-nominal theta on a problem whose scenarios share one
     kx, kc = _kept(problem, hold)
     fn = _compiled(problem, scheduled)
     mats = {k: np.asarray(v) for k, v in fn(jnp.asarray(p, problem.p0.dtype), t, s, r, theta).items()}

@@ -198,6 +198,7 @@ def _compiled_requirement(problem: Any, index: int) -> Any:
     (forward mode)."""
     req = problem.requirements[index]
     pts = req.at.with_theta(problem.parameters.nominal)
+    problem = problem.taking(pts.theta)  # points at an off-nominal theta on a problem whose scenarios share one
     kx, kc = _kept(problem, pts.hold)
     dtype = problem.p0.dtype
     data = tuple(jnp.asarray(a, dtype) for a in (pts.t, pts.s, pts.r, pts.theta))

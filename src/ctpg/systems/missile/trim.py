@@ -71,14 +71,15 @@ class TrimError(AnalysisError):
     """A bad trim grid (an empty or non-increasing axis, an unknown axis name)."""
 
 
-def trim(problem: Any, p: Any, h: Array, mach: Array, alpha: Array) -> tuple[Array, Array, Array, Array, Array]:
-    """Trim at the points ``(h, mach, alpha)`` (arrays of one shape, alpha in rad); see the module docstring.
+def trim(problem: Any, p: Any, h: Array, mach: Array, alpha: Array, theta: Any = None) -> tuple[Array, Array, Array, Array, Array]:
+    """Trim at the points ``(h, mach, alpha)`` (arrays of one shape, alpha in rad) of the airframe ``theta`` (plant
+    parameters, one row per point; default nominal); see the module docstring.
 
     The unknowns are the fin ``delta``, the pitch rate ``q`` and the controller's own
     (:meth:`ctpg.model.structures.AbstractTrimmable.trim_guess`); the residuals ``(dalpha/dt, dq/dt,
     d delta_dot/dt)`` and the controller's (:meth:`~ctpg.model.structures.AbstractTrimmable.trim_residual`).
     Returns ``(s, r, residual, converged, steps)``: closed-loop states ``[x; x_c]``, references, max abs
-    residual, Newton's success flag and step count, per point. Plant parameters nominal.
+    residual, Newton's success flag and step count, per point.
     Raises :class:`TrimError` for a structure that cannot be trimmed.
     """
     structure = problem.structure
@@ -88,64 +89,78 @@ def trim(problem: Any, p: Any, h: Array, mach: Array, alpha: Array) -> tuple[Arr
     plant = problem.plant
     dtype = problem.p0.dtype
     p = jnp.asarray(p, dtype)
-    theta = jnp.asarray(problem.parameters.nominal, dtype)
+    n = np.size(h)
+    theta = np.broadcast_to(np.asarray(problem.parameters.nominal if theta is None else theta, float), (n, problem.n_theta))
+    problem = problem.taking(theta)  # an off-nominal airframe on a problem whose scenarios share one
     rows = jnp.array([m.X_ALPHA, m.X_Q, m.X_DELTA_DOT])
 
-    def state(z: Array, h: Array, V: Array, alpha: Array) -> tuple[Array, Array]:
+    def state(z: Array, h: Array, V: Array, alpha: Array, theta: Array) -> tuple[Array, Array]:
         x = jnp.stack([h, V, alpha, z[1], alpha, z[0], jnp.zeros_like(h)])
         xc, r = structure.trim_state(z[2:], plant.output(jnp.zeros((), dtype), x, theta))
         return jnp.concatenate([x, xc]), r
 
-    def one(p: Array, h: Array, M: Array, alpha: Array) -> tuple[Array, ...]:
+    def one(p: Array, h: Array, M: Array, alpha: Array, theta: Array) -> tuple[Array, ...]:
         probe = jnp.stack([h, jnp.ones_like(h), alpha, 0 * h, alpha, 0 * h, 0 * h])
         V = M * plant.aero(probe, theta).V_s
         az0 = plant.aero(probe.at[m.X_V].set(V), theta).a_z  # a guess of the command: a_z at delta = q = 0
 
         def residual(z: Array, args: Any) -> Array:
-            s, r = state(z, h, V, alpha)
+            s, r = state(z, h, V, alpha, theta)
             ds, _ = problem.closed_loop(jnp.zeros((), dtype), s, p, r, theta)
             return jnp.concatenate([ds[rows], structure.trim_residual(ds[problem.n_x :])])
 
         z0 = jnp.concatenate([jnp.zeros(2, dtype), structure.trim_guess(az0[None])])
         z, res, ok, steps = newton(residual, z0, TRIM_RTOL, TRIM_ATOL, TRIM_MAX_STEPS)
-        s, r = state(z, h, V, alpha)
+        s, r = state(z, h, V, alpha, theta)
         return s, r, res, ok, steps
 
     args = [jnp.asarray(a, dtype).reshape(-1) for a in (h, mach, alpha)]
-    return _compiled(problem, one)(p, *args)
+    return _compiled(problem, one)(p, *args, jnp.asarray(theta, dtype))
 
 
 def _compiled(problem: Any, one: Any) -> Any:
     """``jax.jit(jax.vmap(one))`` with ``p`` an argument, compiled once per problem (and step cap)."""
-    return compiled(problem, ("trim", TRIM_MAX_STEPS), lambda: jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0))))
+    return compiled(problem, ("trim", TRIM_MAX_STEPS), lambda: jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0, 0))))
 
 
 def operating_points(problem: Any, p: Any, grid: Mapping[str, Sequence[float]] | None = None) -> OperatingPoints:
-    """The trimmed grid ``h`` (outer) x ``mach`` x ``alpha_deg`` (inner) as :class:`ctpg.signoff.operating_points.OperatingPoints`.
+    """The trimmed grid ``h`` (outer) x ``mach`` x ``alpha_deg`` x plant parameters (inner) as
+    :class:`ctpg.signoff.operating_points.OperatingPoints`.
 
     ``grid`` may replace any of the axes of :data:`DEFAULT_GRID` (``alpha_deg`` >= 0 in degrees: the
-    policy schedules on ``|alpha|``, and the trim is taken at positive ``alpha``, i.e. negative ``a_z``).
+    policy schedules on ``|alpha|``, and the trim is taken at positive ``alpha``, i.e. negative ``a_z``),
+    and may add axes over the plant's parameters by name (``cn_scale = [1.2], cm_scale = [0.8]``: an
+    off-nominal airframe; parameters not named stay nominal). The maps (``map_axes``) need one airframe:
+    with several values on a parameter axis the points have none.
     Raises :class:`TrimError` for a bad axis.
     """
-    given = check_axes(grid, tuple(DEFAULT_GRID), TrimError, "trim grid")
+    names = tuple(problem.parameters.names)
+    given = check_axes(grid, (*DEFAULT_GRID, *names), TrimError, "trim grid")
     axes = {k: given.get(k, np.asarray(v, float)) for k, v in DEFAULT_GRID.items()}
     require(bool(np.all(axes["alpha_deg"] >= 0)), TrimError, "trim grid", "alpha_deg", "must be >= 0 (the policy sees |alpha|)",
             axes["alpha_deg"].tolist())
     require(bool(np.all(axes["mach"] > 0)), TrimError, "trim grid", "mach", "must be > 0", axes["mach"].tolist())
-    H, M, A = (g.ravel() for g in np.meshgrid(axes["h"], axes["mach"], axes["alpha_deg"], indexing="ij"))
-    s, r, res, ok, _ = trim(problem, p, H, M, np.radians(A))
+    extra = {k: given[k] for k in names if k in given}
+    mesh = [g.ravel() for g in np.meshgrid(axes["h"], axes["mach"], axes["alpha_deg"], *extra.values(), indexing="ij")]
+    H, M, A = mesh[:3]
+    n = len(H)
+    theta = np.tile(np.asarray(problem.parameters.nominal, float), (n, 1))
+    for name, column in zip(extra, mesh[3:]):
+        theta[:, names.index(name)] = column
+    s, r, res, ok, _ = trim(problem, p, H, M, np.radians(A), theta)
     held = ("h", "V", "theta", *(problem.names.xc[i] for i in problem.structure.trim_held()))
     res = np.asarray(res, float)
-    n = len(H)
+    one_airframe = all(len(v) == 1 for v in extra.values())
+    airframe = "" if not extra else " of the airframe " + ", ".join(
+        f"{k} = {float(v[0]):g}" if len(v) == 1 else f"{k} in {v.tolist()}" for k, v in extra.items())
     return OperatingPoints(
-        t=np.zeros(n), s=np.asarray(s, float), r=np.asarray(r, float),
-        theta=np.broadcast_to(np.asarray(problem.parameters.nominal), (n, problem.n_theta)),
-        coords={"h": H, "mach": M, "alpha_deg": A}, axes=axes, residual=res,
-        converged=np.asarray(ok, bool), hold=held, channel=0, map_axes=("alpha_deg", "mach", "h"),
-        inputs_to_coords=_inputs_to_coords, units=UNITS,
-        note=(f"Trim at gamma = 0 over (h, Mach, alpha): dalpha/dt = dq/dt = 0, fin at its trim deflection, actuator at rest, "
-              f"{problem.structure.trim_note()}; Newton's method (optimistix). Linearised with {', '.join(held[:-1])} and {held[-1]} "
-              "held; loop broken at the fin command delta_c."),
+        t=np.zeros(n), s=np.asarray(s, float), r=np.asarray(r, float), theta=theta,
+        coords={"h": H, "mach": M, "alpha_deg": A, **dict(zip(extra, mesh[3:]))}, axes={**axes, **extra}, residual=res,
+        converged=np.asarray(ok, bool), hold=held, channel=0, map_axes=("alpha_deg", "mach", "h") if one_airframe else None,
+        inputs_to_coords=_inputs_to_coords, units={**UNITS, **dict.fromkeys(extra, "-")},
+        note=(f"Trim at gamma = 0 over (h, Mach, alpha){airframe}: dalpha/dt = dq/dt = 0, fin at its trim deflection, actuator "
+              f"at rest, {problem.structure.trim_note()}; Newton's method (optimistix). Linearised with {', '.join(held[:-1])} "
+              f"and {held[-1]} held; loop broken at the fin command delta_c."),
     )
 
 
