@@ -487,21 +487,28 @@ def test_robust_case_and_validation_model():
 
 
 def test_signoff_case():
-    """Case signoff (issue #21): 324 scenarios (the paper's grid, 3 airframes each), hard frozen-loop
-    margin requirements at low alpha (6 dB / 30 deg; at Mach 2.7 to 2.9 a disk skewed toward gain
-    decrease that guarantees a 6 dB lower margin), 7 augmented-Lagrangian rounds, no mining."""
+    """Case signoff (issue #21): 288 scenarios (the paper's grid without its zero command, 3 airframes
+    each), hard frozen-loop margin requirements at low alpha (6 dB / 30 deg; at Mach 2.7 to 2.9 a disk
+    skewed toward gain decrease that guarantees a 6 dB lower margin; 3 dB / 20 deg with a stability
+    margin at the weak-airframe corner), 7 augmented-Lagrangian rounds, no mining."""
     from ctpg.model.requirements import Margins, disk_gain_phase
     from ctpg.runs import config as cfgmod
+    from ctpg.systems.missile.settings import AZ_CMD
 
     cfg = cfgmod.load("missile", "signoff")
     prob = cfgmod.build_problem(cfg)
-    assert len(prob.scenarios) == 3 * 108 and prob.theta.shape == (324, 5) and np.ptp(prob.theta[:, 2]) > 0.3
-    np.testing.assert_array_equal(prob.scenarios.x0[::3], ms.scenario_grid().x0)
-    frozen, unstable = prob.requirements
+    assert len(prob.scenarios) == 3 * 96 and prob.theta.shape == (288, 5) and np.ptp(prob.theta[:, 2]) > 0.3
+    nonzero = [a for a in AZ_CMD if a != 0.0]
+    np.testing.assert_array_equal(prob.scenarios.x0[::3], ms.scenario_grid(az_cmd=nonzero).x0)
+    assert np.all(prob.scenarios.r != 0.0)
+    frozen, unstable, weak = prob.requirements
     assert isinstance(frozen, Margins) and (frozen.gm_db, frozen.pm_deg, frozen.hard) == (6.0, 30.0, True)
     assert len(frozen.at.t) == 2 * 3 * 3 and len(unstable.at.t) == 2 * 3 * 3
     assert (unstable.gm_db, unstable.pm_deg, unstable.skew) == (4.44, 30.0, -0.5)
     assert max(frozen.at.coords["mach"]) == 2.6 and set(unstable.at.coords["mach"]) == {2.7, 2.8, 2.9}
+    # the weak airframe: 10 alphas x 4 Mach x 3 heights at C_N 1.2, C_M 0.8, its theta passed through
+    assert (weak.gm_db, weak.pm_deg, weak.stability_margin) == (3.0, 20.0, 0.05) and len(weak.at.t) == 120
+    np.testing.assert_array_equal(weak.at.theta[:, 1:3], np.tile([1.2, 0.8], (120, 1)))
     # the skewed disk guarantees a lower gain margin of 6 dB (the sign-off's) and 30 deg of phase
     g_min, _, pm = disk_gain_phase(float(unstable.alpha_required[0]), -0.5)
     assert -20 * np.log10(g_min) >= 6.0 and pm >= 30.0
@@ -510,7 +517,30 @@ def test_signoff_case():
     # the ablations' switches: no requirements (an empty array replaces the tables), the nominal airframe (copies = 0)
     off = cfg.replace(problem={"scenarios": {"copies": 0}})
     nominal = cfgmod.build_problem(off)
-    assert len(nominal.scenarios) == 108 and np.all(nominal.theta == 1.0)
+    assert len(nominal.scenarios) == 96 and np.all(nominal.theta == 1.0)
     assert cfgmod.from_dict({**cfgmod.read_toml_text(cfgmod.to_toml(cfg)), "requirements": []}).requirements == ()
     with pytest.raises(cfgmod.ConfigError, match=r"problem.scenarios.copies: expected an integer >= 0"):
         cfgmod.build_problem(cfg.replace(problem={"scenarios": {"copies": -1}}))
+
+
+def test_initial_alpha_draws():
+    """``[problem.scenarios] alpha0_deg = [low, high]``: each scenario starts at its own angle of
+    attack drawn in that range (labelled ``alpha`` in rad, as ``ctpg validate`` names it); the
+    grid, commands and plant parameters are those without it; a bad range is named."""
+    from ctpg.runs import config as cfgmod
+
+    cfg = cfgmod.load("missile", "signoff")
+    plain = cfgmod.build_problem(cfg)
+    drawn = cfgmod.build_problem(cfg.replace(problem={"scenarios": {"alpha0_deg": [-2.0, 2.0]}}))
+    alpha = drawn.scenarios.x0[:, 2]
+    assert np.all(plain.scenarios.x0[:, 2] == 0.0) and np.ptp(alpha) > np.radians(3.5)
+    assert np.all(np.abs(alpha) <= np.radians(2.0))
+    np.testing.assert_array_equal(drawn.scenarios.labels["alpha"], alpha)
+    np.testing.assert_array_equal(np.delete(drawn.scenarios.x0, 2, axis=1), np.delete(plain.scenarios.x0, 2, axis=1))
+    np.testing.assert_array_equal(drawn.theta, plain.theta)
+    np.testing.assert_array_equal(drawn.scenarios.r, plain.scenarios.r)
+    # a point off the grid is built at its own alpha
+    pt = {**drawn.scenarios.point(5), "alpha": 0.01}
+    np.testing.assert_allclose(drawn.scenarios.select(pt).x0[0, 2], 0.01)
+    with pytest.raises(cfgmod.ConfigError, match=r"problem.scenarios.alpha0_deg: expected \[low, high\]"):
+        cfgmod.build_problem(cfg.replace(problem={"scenarios": {"alpha0_deg": [2.0]}}))

@@ -121,6 +121,8 @@ class ScenariosSection:
     #: case switches its uncertainty off so; tables merge and cannot be emptied)
     copies: int = 1
     uncertainty_seed: int = 0
+    #: ``[low, high]`` (deg): each scenario starts at an angle of attack drawn in it; empty: alpha = 0
+    alpha0_deg: list[float] = dataclasses.field(default_factory=list)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -167,6 +169,9 @@ def from_config(
     MissilePlant.parameters.check({k: v for k, v in sc.uncertainty.items()}, "problem.scenarios.uncertainty")
     if not (isinstance(sc.copies, int) and sc.copies >= 0):
         raise ConfigError(f"problem.scenarios.copies: expected an integer >= 0 (0: the nominal airframe only), got {sc.copies!r}")
+    if sc.alpha0_deg and not (isinstance(sc.alpha0_deg, list) and len(sc.alpha0_deg) == 2
+                              and all(isinstance(v, int | float) for v in sc.alpha0_deg) and sc.alpha0_deg[0] < sc.alpha0_deg[1]):
+        raise ConfigError(f"problem.scenarios.alpha0_deg: expected [low, high] in deg with low < high, got {sc.alpha0_deg!r}")
     if any(v <= 0 for v in sc.V0):
         raise ConfigError(f"problem.scenarios.V0: speeds must be positive, got {sc.V0}")
     if structure not in ("three_loop", "lpv"):

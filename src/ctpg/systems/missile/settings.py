@@ -7,6 +7,8 @@ import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import numpy as np
+
 from ctpg.model.scenarios import Scenarios
 from ctpg.model.signals import SignalNames, Surface, Tracking
 from ctpg.systems.missile.plant import GAIN_NAMES, X_NAMES, XC_NAMES, Y_NAMES
@@ -33,9 +35,9 @@ V0 = (700.0, 800.0, 900.0)
 AZ_CMD = tuple(float(a) for a in range(-100, 101, 25))
 
 
-def initial_state(h0: float, V0: float) -> list[float]:
-    """``x0 = [h0, V0, 0, 0, 0, 0, 0]`` (not a trim condition: ``a_z(0) = 0``)."""
-    return [float(h0), float(V0), 0.0, 0.0, 0.0, 0.0, 0.0]
+def initial_state(h0: float, V0: float, alpha: float = 0.0) -> list[float]:
+    """``x0 = [h0, V0, alpha, 0, 0, 0, 0]`` (not a trim condition; ``a_z(0) = 0`` at ``alpha = 0``)."""
+    return [float(h0), float(V0), float(alpha), 0.0, 0.0, 0.0, 0.0]
 
 
 def scenario_grid(
@@ -53,18 +55,29 @@ def scenario_grid(
     extra = {k: tuple(v) for k, v in (plant_params or {}).items()}
     return Scenarios.grid(
         {"h0": tuple(h0), "V0": tuple(V0), "az_cmd": tuple(az_cmd), **extra},
-        lambda pt: (initial_state(pt["h0"], pt["V0"]), [pt["az_cmd"]]),
+        lambda pt: (initial_state(pt["h0"], pt["V0"], pt.get("alpha", 0.0)), [pt["az_cmd"]]),
         params=tuple(extra),
     )
 
 
 def robust_scenarios(grid: Scenarios, section: Any) -> Scenarios:
     """``grid`` with ``section.copies`` uncertainty draws per point (:meth:`Scenarios.with_sampled_params`);
-    ``grid`` itself when ``section.uncertainty`` is empty or ``section.copies`` is 0."""
-    if not section.uncertainty or section.copies == 0:
-        return grid
-    ranges = {k: (float(v[0]), float(v[1])) for k, v in section.uncertainty.items()}
-    return grid.with_sampled_params(ranges, section.copies, section.uncertainty_seed)
+    ``grid`` itself when ``section.uncertainty`` is empty or ``section.copies`` is 0. With
+    ``section.alpha0_deg = [low, high]``, every scenario then starts at its own angle of attack,
+    drawn uniformly in that range (deg) by generator ``section.uncertainty_seed + 1`` and labelled
+    ``alpha`` (rad, as ``ctpg validate`` names it): the grid starts at alpha = 0 while the sign-off
+    samples +-2 deg."""
+    out = grid
+    if section.uncertainty and section.copies != 0:
+        ranges = {k: (float(v[0]), float(v[1])) for k, v in section.uncertainty.items()}
+        out = grid.with_sampled_params(ranges, section.copies, section.uncertainty_seed)
+    if section.alpha0_deg:
+        lo, hi = (math.radians(float(a)) for a in section.alpha0_deg)
+        alpha = np.random.default_rng(section.uncertainty_seed + 1).uniform(lo, hi, size=len(out))
+        x0 = out.x0.copy()
+        x0[:, X_NAMES.index("alpha")] = alpha
+        out = Scenarios(x0, out.r, {**out.labels, "alpha": alpha}, out.params, out.build)
+    return out
 
 
 # --------------------------------------------------------- names and figures
