@@ -281,6 +281,11 @@ def test_train_and_analyse_a_missile_run_with_a_requirement(tmp_path, capsys):
     cases, _ = jobs.analysis_cases(out, ())
     assert [c.name for c in cases] == ["learned", "initial"]
     np.testing.assert_array_equal(cases[1].p, cases[0].p)
+    # compared runs are named by their case, or by the label given (LABEL=RUN_DIR)
+    cases, _ = jobs.analysis_cases(out, (out, f"before={out}"))
+    assert [c.name for c in cases[:2]] == ["learned", "initial"] and cases[2].name not in ("learned", "initial", "before")
+    assert cases[3].name == "before"
+    np.testing.assert_array_equal(cases[3].p, cases[0].p)
 
 
 def test_a_run_with_hard_requirements_resumes_with_the_same_rounds(tmp_path):

@@ -432,7 +432,8 @@ def results_table(summaries: dict[str, dict[str, Any]], paper: Mapping[str, Mapp
 def analysis_cases(run_dir: Path, compare: Sequence[str | Path]) -> tuple[list[Case], dict[str, Any]]:
     """The cases of ``ctpg analyse``: the run's trained policy, its start (``"initial"``: the
     ``[training] init_params`` it started from; else ``"untrained"``: the config's own initial
-    parameters) and each compared run's, with the system each one's config names (case name -> system)."""
+    parameters) and each compared run's (``[LABEL=]RUN_DIR``: named LABEL, else by its config's case), with the
+    system each one's config names (case name -> system)."""
     run = _load_run(run_dir)
     if run.problem is None:
         raise RunError(f"{run_dir}: no config.toml, so the problem cannot be rebuilt for the analysis")
@@ -446,11 +447,14 @@ def analysis_cases(run_dir: Path, compare: Sequence[str | Path]) -> tuple[list[C
                      + (f"; [training] init_params = {init} is not there" if init is not None else ""))
     cases = [Case("learned", run.problem, run.params_best, f"{run_dir} (params_best.npy)"), start]
     systems = {"learned": system, start.name: system}
-    for other in compare:
+    for item in compare:
+        label, eq, other = str(item).partition("=")
+        if not eq:
+            label, other = "", str(item)
         o = _load_run(other)
         if o.problem is None:
             raise RunError(f"--compare {other}: no config.toml, so the problem cannot be rebuilt")
-        name = (o.config.experiment.case if o.config is not None and o.config.experiment.case else Path(other).name) or "compared"
+        name = label or (o.config.experiment.case if o.config is not None and o.config.experiment.case else Path(other).name) or "compared"
         while name in {c.name for c in cases}:
             name += "'"
         cases.append(Case(name, o.problem, o.params_best, f"{other} (params_best.npy)"))

@@ -453,7 +453,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/analysis)")
     p.add_argument("--grid", metavar="FILE", help="JSON or TOML file replacing axes of the problem's operating-point grid "
                    "(missile: h, mach, alpha_deg; wing_rock: phi_ref_deg, scale, t_over_T)")
-    p.add_argument("--compare", nargs="+", metavar="RUN_DIR", help="other runs of the problem to analyse beside it (the constant case)")
+    p.add_argument("--compare", nargs="+", metavar="[LABEL=]RUN_DIR",
+                   help="other runs of the problem to analyse beside it (the constant case), named LABEL or by their config's case")
     p.set_defaults(func=cmd_analyse)
 
     p = sub.add_parser("export", help="write the trained schedule out: schedule.json, a NumPy schedule.py, gain tables, export.md")
