@@ -487,25 +487,31 @@ def test_robust_case_and_validation_model():
 
 
 def test_signoff_case():
-    """Case signoff (issue #21): 288 scenarios (the paper's grid without its zero command, 3 airframes
-    each), hard frozen-loop margin requirements at low alpha (6 dB / 30 deg; at Mach 2.7 to 2.9 a disk
-    skewed toward gain decrease that guarantees a 6 dB lower margin; 3 dB / 20 deg with a stability
+    """Case signoff (issue #21): 216 scenarios (the paper's heights and speeds, commands +-50, 75, 100,
+    3 airframes each, each from its own initial alpha in +-2 deg), hard frozen-loop margin requirements
+    at low alpha (a disk skewed toward gain increase guaranteeing an upper 6 dB and 30 deg; at Mach 2.7
+    to 2.9 one skewed toward gain decrease guaranteeing a lower 6 dB; 3 dB / 20 deg with a stability
     margin at the weak-airframe corner), 7 augmented-Lagrangian rounds, no mining."""
     from ctpg.model.requirements import Margins, disk_gain_phase
     from ctpg.runs import config as cfgmod
-    from ctpg.systems.missile.settings import AZ_CMD
 
     cfg = cfgmod.load("missile", "signoff")
     prob = cfgmod.build_problem(cfg)
-    assert len(prob.scenarios) == 3 * 96 and prob.theta.shape == (288, 5) and np.ptp(prob.theta[:, 2]) > 0.3
-    nonzero = [a for a in AZ_CMD if a != 0.0]
-    np.testing.assert_array_equal(prob.scenarios.x0[::3], ms.scenario_grid(az_cmd=nonzero).x0)
-    assert np.all(prob.scenarios.r != 0.0)
+    assert len(prob.scenarios) == 3 * 72 and prob.theta.shape == (216, 5) and np.ptp(prob.theta[:, 2]) > 0.3
+    commands = [-100.0, -75.0, -50.0, 50.0, 75.0, 100.0]
+    grid = ms.scenario_grid(az_cmd=commands)
+    np.testing.assert_array_equal(np.delete(prob.scenarios.x0[::3], 2, axis=1), np.delete(grid.x0, 2, axis=1))
+    np.testing.assert_array_equal(prob.scenarios.r[::3], grid.r)
+    assert np.ptp(prob.scenarios.x0[:, 2]) > np.radians(3.5) and np.all(np.abs(prob.scenarios.x0[:, 2]) <= np.radians(2.0))
     frozen, unstable, weak = prob.requirements
-    assert isinstance(frozen, Margins) and (frozen.gm_db, frozen.pm_deg, frozen.hard) == (6.0, 30.0, True)
+    assert isinstance(frozen, Margins) and (frozen.gm_db, frozen.pm_deg, frozen.skew, frozen.hard) == (3.93, 30.0, 0.75, True)
     assert len(frozen.at.t) == 2 * 3 * 3 and len(unstable.at.t) == 2 * 3 * 3
     assert (unstable.gm_db, unstable.pm_deg, unstable.skew) == (4.44, 30.0, -0.5)
     assert max(frozen.at.coords["mach"]) == 2.6 and set(unstable.at.coords["mach"]) == {2.7, 2.8, 2.9}
+    # the low-alpha disk guarantees an upper gain margin of 6 dB and 30 deg of phase
+    a, s = float(frozen.alpha_required[0]), 0.75
+    _, _, pm = disk_gain_phase(a, s)
+    assert 20 * np.log10((2 + a * (1 - s)) / (2 - a * (1 + s))) >= 6.0 and pm >= 30.0 and a < 0.54
     # the weak airframe: 10 alphas x 4 Mach x 3 heights at C_N 1.2, C_M 0.8, its theta passed through
     assert (weak.gm_db, weak.pm_deg, weak.stability_margin) == (3.0, 20.0, 0.05) and len(weak.at.t) == 120
     np.testing.assert_array_equal(weak.at.theta[:, 1:3], np.tile([1.2, 0.8], (120, 1)))
@@ -517,7 +523,7 @@ def test_signoff_case():
     # the ablations' switches: no requirements (an empty array replaces the tables), the nominal airframe (copies = 0)
     off = cfg.replace(problem={"scenarios": {"copies": 0}})
     nominal = cfgmod.build_problem(off)
-    assert len(nominal.scenarios) == 96 and np.all(nominal.theta == 1.0)
+    assert len(nominal.scenarios) == 72 and np.all(nominal.theta == 1.0)
     assert cfgmod.from_dict({**cfgmod.read_toml_text(cfgmod.to_toml(cfg)), "requirements": []}).requirements == ()
     with pytest.raises(cfgmod.ConfigError, match=r"problem.scenarios.copies: expected an integer >= 0"):
         cfgmod.build_problem(cfg.replace(problem={"scenarios": {"copies": -1}}))
@@ -529,7 +535,7 @@ def test_initial_alpha_draws():
     grid, commands and plant parameters are those without it; a bad range is named."""
     from ctpg.runs import config as cfgmod
 
-    cfg = cfgmod.load("missile", "signoff")
+    cfg = cfgmod.load("missile", "robust")
     plain = cfgmod.build_problem(cfg)
     drawn = cfgmod.build_problem(cfg.replace(problem={"scenarios": {"alpha0_deg": [-2.0, 2.0]}}))
     alpha = drawn.scenarios.x0[:, 2]
