@@ -448,9 +448,7 @@ def analysis_cases(run_dir: Path, compare: Sequence[str | Path]) -> tuple[list[C
     cases = [Case("learned", run.problem, run.params_best, f"{run_dir} (params_best.npy)"), start]
     systems = {"learned": system, start.name: system}
     for item in compare:
-        label, eq, other = str(item).partition("=")
-        if not eq:
-            label, other = "", str(item)
+        label, other = split_label(str(item))
         o = _load_run(other)
         if o.problem is None:
             raise RunError(f"--compare {other}: no config.toml, so the problem cannot be rebuilt")
@@ -560,12 +558,16 @@ def problem_controller(cfg: Any, spec: str, *, case: str | None, config: str | N
     return Controller("initial", problem, np.asarray(problem.p0, float), replay)
 
 
+def split_label(item: str) -> tuple[str, str]:
+    """A ``--compare`` entry's ``(LABEL, rest)`` from ``[LABEL=]rest``; LABEL is ``""`` when none is given."""
+    label, eq, rest = item.partition("=")
+    return (label, rest) if eq else ("", item)
+
+
 def compared_controller(item: str) -> Controller:
     """A ``--compare`` entry: ``[LABEL=]RUN_DIR`` or ``[LABEL=]CONFIG.toml,PARAMS`` (a full config
     as a run directory keeps it, e.g. ``docs/results/config_constant.toml``, and its parameters)."""
-    label, eq, rest = item.partition("=")
-    if not eq:
-        label, rest = "", item
+    label, rest = split_label(item)
     if "," not in rest:
         return run_controller(rest, label or None)[0]
     config, params = rest.split(",", 1)

@@ -134,6 +134,11 @@ class CostSection:
     failure_gradient: str = "zero"  # or "partial" (see ctpg.model.problem.Problem)
 
 
+def _is_pair(value: Any) -> bool:
+    """``[low, high]`` as a config gives a range: a list of two numbers."""
+    return isinstance(value, list) and len(value) == 2 and all(isinstance(v, int | float) for v in value)
+
+
 def from_config(
     seed: int = 0,
     policy: Mapping[str, Any] | None = None,
@@ -164,13 +169,12 @@ def from_config(
         if not (isinstance(value, list) and value and all(isinstance(v, int | float) for v in value)):
             raise ConfigError(f"problem.scenarios.plant_params.{key}: expected a non-empty list of numbers, got {value!r}")
     for key, value in sc.uncertainty.items():
-        if not (isinstance(value, list) and len(value) == 2 and all(isinstance(v, int | float) for v in value)):
+        if not _is_pair(value):
             raise ConfigError(f"problem.scenarios.uncertainty.{key}: expected [low, high], got {value!r}")
     MissilePlant.parameters.check({k: v for k, v in sc.uncertainty.items()}, "problem.scenarios.uncertainty")
     if not (isinstance(sc.copies, int) and sc.copies >= 0):
         raise ConfigError(f"problem.scenarios.copies: expected an integer >= 0 (0: the nominal airframe only), got {sc.copies!r}")
-    if sc.alpha0_deg and not (isinstance(sc.alpha0_deg, list) and len(sc.alpha0_deg) == 2
-                              and all(isinstance(v, int | float) for v in sc.alpha0_deg) and sc.alpha0_deg[0] < sc.alpha0_deg[1]):
+    if sc.alpha0_deg and not (_is_pair(sc.alpha0_deg) and sc.alpha0_deg[0] < sc.alpha0_deg[1]):
         raise ConfigError(f"problem.scenarios.alpha0_deg: expected [low, high] in deg with low < high, got {sc.alpha0_deg!r}")
     if any(v <= 0 for v in sc.V0):
         raise ConfigError(f"problem.scenarios.V0: speeds must be positive, got {sc.V0}")
