@@ -111,7 +111,10 @@ def test_an_interrupt_swallowed_during_compilation_still_stops_the_run(tmp_path,
 
     class LandsInADestructor:
         def __del__(self):
-            os.kill(os.getpid(), signal.SIGINT)  # the handler's KeyboardInterrupt is raised here, and ignored
+            # The installed SIGINT handler, called here rather than through os.kill: a delivered signal
+            # runs at the next bytecode, which may belong to a gc callback of another library
+            # (hypothesis's), where its "Exception ignored" would be reported against another test.
+            signal.getsignal(signal.SIGINT)(signal.SIGINT, None)  # raises KeyboardInterrupt here, ignored
 
     compile_ = Ensemble.compile
 
