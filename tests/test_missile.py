@@ -489,25 +489,31 @@ def test_robust_case_and_validation_model():
 def test_signoff_case():
     """Case signoff (issue #21): 216 scenarios (the paper's heights and speeds, commands +-50, 75, 100,
     3 airframes each, each from its own initial alpha in +-2 deg), hard frozen-loop margin requirements
-    at low alpha (a disk skewed toward gain increase guaranteeing an upper 6 dB and 30 deg; at Mach 2.7
-    to 2.9 one skewed toward gain decrease guaranteeing a lower 6 dB; 3 dB / 20 deg with a stability
-    margin at the weak-airframe corner), 7 augmented-Lagrangian rounds, no mining."""
+    at low alpha (a disk skewed toward gain increase guaranteeing an upper 6 dB and 30 deg; where the
+    airframe is unstable, at Mach 2.7 to 2.9 and alpha 2 deg and at Mach 2.7 and 2.8 and alpha 0, one
+    skewed toward gain decrease guaranteeing a lower 6 dB; 3 dB / 20 deg with a stability margin at the
+    weak-airframe corner), network seed 1, 7 augmented-Lagrangian rounds, no mining."""
     from ctpg.model.requirements import Margins, disk_gain_phase
     from ctpg.runs import config as cfgmod
 
     cfg = cfgmod.load("missile", "signoff")
     prob = cfgmod.build_problem(cfg)
+    assert cfg.experiment.seed == 1
     assert len(prob.scenarios) == 3 * 72 and prob.theta.shape == (216, 5) and np.ptp(prob.theta[:, 2]) > 0.3
     commands = [-100.0, -75.0, -50.0, 50.0, 75.0, 100.0]
     grid = ms.scenario_grid(az_cmd=commands)
     np.testing.assert_array_equal(np.delete(prob.scenarios.x0[::3], 2, axis=1), np.delete(grid.x0, 2, axis=1))
     np.testing.assert_array_equal(prob.scenarios.r[::3], grid.r)
     assert np.ptp(prob.scenarios.x0[:, 2]) > np.radians(3.5) and np.all(np.abs(prob.scenarios.x0[:, 2]) <= np.radians(2.0))
-    frozen, unstable, weak = prob.requirements
+    frozen, unstable, weak, unstable0 = prob.requirements
+    assert [r.name for r in prob.requirements] == ["low_alpha", "unstable_airframe", "weak_airframe", "unstable_alpha0"]
     assert isinstance(frozen, Margins) and (frozen.gm_db, frozen.pm_deg, frozen.skew, frozen.hard) == (3.93, 30.0, 0.75, True)
-    assert len(frozen.at.t) == 2 * 3 * 3 and len(unstable.at.t) == 2 * 3 * 3
-    assert (unstable.gm_db, unstable.pm_deg, unstable.skew) == (4.44, 30.0, -0.5)
+    assert len(frozen.at.t) == 2 * 3 * 3 and len(unstable.at.t) == 3 * 3 and len(unstable0.at.t) == 2 * 3
+    for u in (unstable, unstable0):
+        assert (u.gm_db, u.pm_deg, u.skew) == (4.44, 30.0, -0.5)
     assert max(frozen.at.coords["mach"]) == 2.6 and set(unstable.at.coords["mach"]) == {2.7, 2.8, 2.9}
+    assert set(unstable.at.coords["alpha_deg"]) == {2.0} and set(unstable0.at.coords["alpha_deg"]) == {0.0}
+    assert set(unstable0.at.coords["mach"]) == {2.7, 2.8}
     # the low-alpha disk guarantees an upper gain margin of 6 dB and 30 deg of phase
     a, s = float(frozen.alpha_required[0]), 0.75
     _, _, pm = disk_gain_phase(a, s)
