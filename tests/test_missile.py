@@ -16,7 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from ctpg.model.policies import flat_layout, from_flat, to_flat
+from conftest import directional_fd
+from ctpg.model.policies import Constant, flat_layout, from_flat, to_flat
 from ctpg.model.problem import Cost, Plant, SolverSettings, Structure
 from ctpg.signoff.simulation import save_times
 from ctpg.solve.ensemble import Ensemble
@@ -343,7 +344,7 @@ def test_interpolating_vs_finite_differences(problem):
         fd = (8 * (J(pr.p0 + eps * v) - J(pr.p0 - eps * v)) - (J(pr.p0 + 2 * eps * v) - J(pr.p0 - 2 * eps * v))) / (
             12 * eps
         )
-        # observed relative errors 1e-8 ... 3e-8
+        # observed relative errors 1e-12 (K_F alone) and 8e-9 1e-8 ... 3e-8
         np.testing.assert_allclose(g @ v, fd, rtol=1e-6)
 
 
@@ -556,3 +557,60 @@ def test_initial_alpha_draws():
     np.testing.assert_allclose(drawn.scenarios.select(pt).x0[0, 2], 0.01)
     with pytest.raises(cfgmod.ConfigError, match=r"problem.scenarios.alpha0_deg: expected \[low, high\]"):
         cfgmod.build_problem(cfg.replace(problem={"scenarios": {"alpha0_deg": [2.0]}}))
+
+
+# ---------------------------------------------------------- command feedforward
+def test_feedforward_autopilot_equations_and_config():
+    """``delta_c = K_I x_int + K_R q + K_F a_z_ref``; the config's structure name builds it, and bad sizes name the key."""
+    from ctpg.runs import config
+
+    ap = ms.ThreeLoopAutopilot(feedforward=True)
+    assert (ap.n_gains, ap.gain_names(), ms.ThreeLoopAutopilot().n_gains) == (4, ("K_A", "K_I", "K_R", "K_F"), 3)
+    y = jnp.array([30.0, 0.2, 800.0, 0.1, 0.05, 2.5, 6000.0])
+    xc, r = jnp.array([0.3, 40.0]), jnp.array([50.0])
+    u = ap.control(0.0, xc, y, r, jnp.array([1.5, 0.1, 0.7, 2e-3]))
+    np.testing.assert_allclose(u[0], 0.1 * 0.3 + 0.7 * 0.2 + 2e-3 * 40.0, rtol=1e-14)
+    three = ms.ThreeLoopAutopilot()
+    np.testing.assert_array_equal(ap.dynamics(0.0, xc, y, r, jnp.array([1.5, 0.1, 0.7, 2e-3])),
+                                  three.dynamics(0.0, xc, y, r, jnp.array([1.5, 0.1, 0.7])))
+    pr = ms.from_config(structure="three_loop_feedforward")
+    assert pr.structure.feedforward and pr.names.K == ("K_A", "K_I", "K_R", "K_F") and pr.n_params == 10 * 3 + 10 * 10 + 10 * 4 + 24
+    K = np.asarray(pr.policy_at(pr.p0)(jnp.array([0.1, 2.5, 6000.0])))
+    assert K.shape == (4,) and abs(K[3]) < ms.K_F_MAX
+    with pytest.raises(config.ConfigError, match=r"problem\.policy\.widths: .*'three_loop_feedforward' maps 3 inputs to 4 gains "
+                                                 r"\(K_A, K_I, K_R, K_F\), got \[3, 10, 10, 3\]"):
+        ms.from_config(structure="three_loop_feedforward", policy={"widths": [3, 10, 10, 3]})
+    with pytest.raises(config.ConfigError, match=r"problem\.policy\.k_ub: structure 'three_loop' has 3 gains .*got 4 bounds"):
+        ms.from_config(policy={"k_ub": [4.0, 0.2, 2.0, 0.01]})
+    with pytest.raises(config.ConfigError, match=r"problem\.structure: unknown structure 'three_loops'; known: three_loop, "):
+        ms.from_config(structure="three_loops")
+
+
+@pytest.mark.slow
+def test_feedforward_leaves_frozen_margins_and_buys_tracking():
+    """The feedforward is outside the loop broken at the fin: the frozen-point margins and poles do not move
+    with ``K_F``; it can lower the tracking cost; its gradient matches finite differences."""
+    from ctpg.signoff.margins import analyse
+    from ctpg.systems.missile.trim import operating_points
+
+    pr = ms.make_problem(policy=Constant([1.0, 0.05, 1.0, 0.0]), feedforward=True)
+    pts = operating_points(pr, jnp.array([1.0, 0.05, 1.0, 0.0]), {"h": [6500.0], "mach": [2.0, 2.8], "alpha_deg": [2.0, 8.0]})
+    rows = [analyse(pr, jnp.array([1.0, 0.05, 1.0, kf]), pts) for kf in (0.0, 3e-3)]
+    for a, b in zip(*rows, strict=True):
+        assert a.stable and a.trim_converged and b.trim_converged
+        for key in ("gm_db", "pm_deg", "wc_rad_s"):
+            assert getattr(b.margins, key) == pytest.approx(getattr(a.margins, key), rel=1e-9), key
+        np.testing.assert_allclose(b.poles, a.poles, rtol=1e-9, atol=1e-12)
+    tight = pr.with_(scenarios=pr.scenarios.subset([2, 6, 8]),  # a_z_cmd -50, 50, 100 at 5 km and 700 m/s
+                     solver=SolverSettings(rtol=1e-10, atol=1e-12, save_dt=0.01, max_steps=20000), cost=Cost(ms.running_cost))
+    ens = Ensemble(tight, Interpolating())
+    # these fixed gains overshoot the reference here (to 88 for 50 m/s^2 at 0.6 s), and the feedforward that
+    # lowers the cost opposes the fin the trim needs, damping the overshoot: J 20.17 -> 18.43
+    p0, p1 = jnp.array([1.0, 0.05, 1.0, 0.0]), jnp.array([1.0, 0.05, 1.0, -1e-3])
+    J0, J1 = float(ens.cost(p0).J), float(ens.cost(p1).J)
+    assert J1 < 0.95 * J0, (J0, J1)  # observed 20.17 -> 18.43 at rtol 1e-10
+    res = ens(p1)
+    assert res.n_failed == 0
+    for d in (np.array([0.0, 0.0, 0.0, 1e-3]), np.array([0.1, 0.01, -0.1, 1e-3])):
+        # observed relative errors 1e-12 (K_F alone) and 8e-9
+        np.testing.assert_allclose(float(np.asarray(res.grad) @ d), directional_fd(ens.cost, p1, jnp.asarray(d), 1e-2), rtol=1e-6)

@@ -60,6 +60,12 @@ Controller state ``x_c = [x_int, a_z_ref]`` (both start at 0), reference
     da_z_ref/dt = (a_z_cmd - a_z_ref) / 0.2          (a_z_ref = a_z_cmd (1 - e^{-5t}))
     delta_c     = K_I x_int + K_R q
 
+``[problem] structure = "three_loop_feedforward"`` (``ThreeLoopAutopilot(feedforward=True)``) adds a
+fourth scheduled gain, a command feedforward outside the loop: ``delta_c = K_I x_int + K_R q + K_F a_z_ref``
+(the policy's last layer then has four outputs, ``K_F`` in ``[-K_F_MAX, K_F_MAX]``). It leaves every
+frozen-point margin as the three loop gains set it and changes only the tracking (issue #21,
+``docs/signoff.md``).
+
 Policy (gain scheduling network; paper, eq. (14))
 -------------------------------------------------
 ``(K_A, K_I, K_R) = K_lb + (K_ub - K_lb) sigmoid(MLP(|alpha|/(pi/6), M/4, h/11000))``

@@ -15,7 +15,10 @@ import jax.numpy as jnp
 from ctpg.model.policies import MLP, Bounded, Constant, Normalised
 from ctpg.model.structures import AbstractStructure, AbstractTrimmable
 from ctpg.systems.missile.plant import (
+    GAIN_NAMES,
+    GAIN_NAMES_FEEDFORWARD,
     K_A,
+    K_F,
     K_I,
     K_R,
     R_AZ_CMD,
@@ -42,6 +45,13 @@ K_LB = (1e-3, 1e-3, 1e-3)
 K_UB = (4.0, 0.2, 2.0)
 #: Network widths: three affine layers 3 -> 10 (tanh) -> 10 (tanh) -> 3 (linear).
 WIDTHS = (3, 10, 10, 3)
+#: Bound on the feedforward gain ``|K_F|``, rad per m/s^2: about 2.6 times the nominal airframe's
+#: trim-fin ratio ``delta / a_z`` at Mach 2, alpha 10 deg, 6.5 km (3.8e-3; 2.1e-3 at alpha 2 deg,
+#: near zero at Mach 3, where the airframe is neutrally stable).
+K_F_MAX = 1e-2
+#: The network of the autopilot with the feedforward (:func:`make_policy` keywords): a fourth output,
+#: ``K_F`` bounded in ``[-K_F_MAX, K_F_MAX]`` (zero in the middle of the bounds).
+FEEDFORWARD_POLICY = {"widths": (3, 10, 10, 4), "k_lb": (*K_LB, -K_F_MAX), "k_ub": (*K_UB, K_F_MAX)}
 #: Time constant of the first-order reference model, s.
 TAU_REF = 0.2
 
@@ -55,18 +65,32 @@ class ThreeLoopAutopilot(AbstractStructure, AbstractTrimmable):
 
         dx_int/dt   = K_A (a_z_cmd - a_z) + q + (a_z_cmd + g cos(gamma)) / V
         da_z_ref/dt = (a_z_cmd - a_z_ref) / tau_ref
-        delta_c     = K_I x_int + K_R q
+        delta_c     = K_I x_int + K_R q  [+ K_F a_z_ref]
+
+    ``feedforward=True`` adds the fourth gain ``K_F`` (rad per m/s^2), a path from the reference
+    model to the fin: the fin the airframe needs for the reference acceleration is commanded at once
+    instead of waiting for the integrator. It lies outside the loop broken at the fin (``a_z_ref`` is
+    held in the linearisation), so the frozen-point margins and poles of a schedule are those of its
+    ``(K_A, K_I, K_R)``; it changes only the tracking. The paper's structure is ``feedforward=False``.
 
     Trim (:class:`ctpg.model.structures.AbstractTrimmable`): consistent with the trim fin, the command
     is the trim normal acceleration (``a_z_cmd = a_z_ref = a_z``) and the one unknown is ``x_int``
-    (with ``K_I x_int + K_R q = delta`` the fin is at rest, and then ``dx_int/dt = 0`` too); the
+    (with ``K_I x_int + K_R q [+ K_F a_z] = delta`` the fin is at rest, and then ``dx_int/dt = 0`` too); the
     reference model's ``a_z_ref`` is held in the linearisation (its pole ``-1/tau_ref`` is outside the loop).
     """
 
     g: float = eqx.field(default=MissileConstants.g, static=True)
     tau_ref: float = eqx.field(default=TAU_REF, static=True)
+    feedforward: bool = eqx.field(default=False, static=True)
     n_xc: ClassVar[int] = 2
-    n_gains: ClassVar[int] = 3
+    n_gains: int = eqx.field(init=False, static=True)
+
+    def __post_init__(self) -> None:
+        self.n_gains = len(self.gain_names())
+
+    def gain_names(self) -> tuple[str, ...]:
+        """``(K_A, K_I, K_R)``, and ``K_F`` with the feedforward."""
+        return GAIN_NAMES_FEEDFORWARD if self.feedforward else GAIN_NAMES
 
     def xc0(self, r: Array) -> Array:
         return jnp.zeros((2,), r.dtype)
@@ -83,6 +107,8 @@ class ThreeLoopAutopilot(AbstractStructure, AbstractTrimmable):
 
     def control(self, t: Array, xc: Array, y: Array, r: Array, K: Array) -> Array:
         delta_c = K[K_I] * xc[XC_INT] + K[K_R] * y[Y_Q]
+        if self.feedforward:
+            delta_c = delta_c + K[K_F] * xc[XC_AZ_REF]
         return jnp.reshape(delta_c, (1,)).astype(y.dtype)
 
     def trim_guess(self, r: Array) -> Array:

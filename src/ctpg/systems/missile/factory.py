@@ -15,6 +15,7 @@ from ctpg.model.problem import Cost, L2Regulariser, Problem, SolverSettings
 from ctpg.model.scenarios import Scenarios
 from ctpg.systems.missile import lpv as missile_lpv
 from ctpg.systems.missile.autopilot import (
+    FEEDFORWARD_POLICY,
     INPUT_SCALE,
     K_LB,
     K_UB,
@@ -24,7 +25,7 @@ from ctpg.systems.missile.autopilot import (
     make_policy,
     running_cost,
 )
-from ctpg.systems.missile.plant import MissileConstants, MissilePlant, valid_region
+from ctpg.systems.missile.plant import GAIN_NAMES, GAIN_NAMES_FEEDFORWARD, MissileConstants, MissilePlant, valid_region
 from ctpg.systems.missile.settings import (
     AZ_CMD,
     FAILURE_COST,
@@ -55,6 +56,7 @@ def make_problem(
     constants: MissileConstants = MissileConstants(),  # noqa: B008 (frozen dataclass)
     regulariser: float = REG_WEIGHT,
     failure_gradient: str = "zero",
+    feedforward: bool = False,
 ) -> Problem:
     """The paper's missile autopilot problem (Table 2).
 
@@ -62,14 +64,17 @@ def make_problem(
     ``"discrete"`` (same problem as ``base``; the fixed-step Euler gradient,
     :class:`ctpg.solve.gradients.Euler`, is chosen separately). ``scenarios`` defaults to
     :func:`scenario_grid`; ``policy`` overrides the network (e.g.
-    :func:`fixed_gain_policy`). Solver: Tsit5 on ``[0, 3]`` s, saved every 0.01 s.
+    :func:`fixed_gain_policy`). ``feedforward``: the three-loop autopilot with the command feedforward
+    ``K_F`` (:class:`ThreeLoopAutopilot`; the policy then gives four gains). Solver: Tsit5 on
+    ``[0, 3]`` s, saved every 0.01 s.
     """
     _check_case(case)
+    structure = ThreeLoopAutopilot(g=constants.g, feedforward=feedforward)
     if policy is None:
-        policy = make_policy(case, seed=seed, init=init, dtype=dtype)
+        policy = make_policy(case, seed=seed, init=init, dtype=dtype, **(FEEDFORWARD_POLICY if feedforward else {}))
     return Problem(
         plant=MissilePlant(constants),
-        structure=ThreeLoopAutopilot(g=constants.g),
+        structure=structure,
         policy=policy,
         cost=Cost(running_cost, None, L2Regulariser(regulariser) if regulariser else None),
         scenarios=scenario_grid() if scenarios is None else scenarios,
@@ -78,12 +83,14 @@ def make_problem(
         valid=valid_region(),
         failure_cost=failure_cost,
         failure_gradient=failure_gradient,
-        names=NAMES,
+        names=dataclasses.replace(NAMES, K=structure.gain_names()),
         dtype=dtype,
     )
 
 
 # ----------------------------------------------------------- config factory
+#: ``[problem] structure``: the paper's three-loop autopilot, the same with a command feedforward, or LPV.
+STRUCTURES = ("three_loop", "three_loop_feedforward", "lpv")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -151,7 +158,10 @@ def from_config(
     ``[problem.scenarios]`` and ``[problem.cost]`` tables (keys as in :class:`PolicySection`,
     :class:`ScenariosSection`, :class:`CostSection`), with the network seeded by ``seed``.
     ``structure = "lpv"`` puts the LPV autopilot of :mod:`ctpg.systems.missile.lpv` in place of
-    the three-loop one (its ``[problem.lpv]`` table: :class:`ctpg.systems.missile.lpv.LPVSection`).
+    the three-loop one (its ``[problem.lpv]`` table: :class:`ctpg.systems.missile.lpv.LPVSection`);
+    ``"three_loop_feedforward"`` is the three-loop autopilot with the command feedforward ``K_F``
+    (:class:`ctpg.systems.missile.ThreeLoopAutopilot`), whose network has four outputs (the policy
+    keys ``widths``, ``k_lb``, ``k_ub`` it does not set default to :data:`FEEDFORWARD_POLICY`).
 
     Raises :class:`ctpg.runs.config.ConfigError` naming the key of a bad value.
     """
@@ -162,6 +172,11 @@ def from_config(
     from ctpg.model.problem import ProblemError
     from ctpg.model.scenarios import ScenarioError
 
+    if structure not in STRUCTURES:
+        raise ConfigError(f"problem.structure: unknown structure {structure!r}; known: {', '.join(STRUCTURES)}")
+    feedforward = structure == "three_loop_feedforward"
+    if feedforward:
+        policy = {**{k: list(v) for k, v in FEEDFORWARD_POLICY.items()}, **(policy or {})}
     pc = section_from_dict(PolicySection, policy, "problem.policy")
     sc = section_from_dict(ScenariosSection, scenarios, "problem.scenarios")
     cc = section_from_dict(CostSection, cost, "problem.cost")
@@ -178,14 +193,19 @@ def from_config(
         raise ConfigError(f"problem.scenarios.alpha0_deg: expected [low, high] in deg with low < high, got {sc.alpha0_deg!r}")
     if any(v <= 0 for v in sc.V0):
         raise ConfigError(f"problem.scenarios.V0: speeds must be positive, got {sc.V0}")
-    if structure not in ("three_loop", "lpv"):
-        raise ConfigError(f"problem.structure: unknown structure {structure!r}; known: three_loop, lpv")
     if structure == "lpv":
         return missile_lpv.make_problem(seed, pc, sc, cc, missile_lpv.lpv_kwargs(lpv))
     if lpv:
         raise ConfigError("problem.lpv: only used with problem.structure = \"lpv\"")
-    if len(pc.widths) < 2 or pc.widths[0] != 3 or pc.widths[-1] != 3:
-        raise ConfigError(f"problem.policy.widths: the missile policy maps 3 inputs to 3 gains, got {pc.widths}")
+    names = GAIN_NAMES_FEEDFORWARD if feedforward else GAIN_NAMES
+    n = len(names)
+    if len(pc.widths) < 2 or pc.widths[0] != 3 or pc.widths[-1] != n:
+        raise ConfigError(f"problem.policy.widths: the missile policy of structure {structure!r} maps 3 inputs to "
+                          f"{n} gains ({', '.join(names)}), got {pc.widths}")
+    for key in ("k_lb", "k_ub"):
+        if len(getattr(pc, key)) != n:
+            raise ConfigError(f"problem.policy.{key}: structure {structure!r} has {n} gains ({', '.join(names)}), "
+                              f"got {len(getattr(pc, key))} bounds {getattr(pc, key)}")
     if pc.kind not in POLICY_KINDS:
         raise ConfigError(f"problem.policy.kind: expected one of {list(POLICY_KINDS)}, got {pc.kind!r}")
     if pc.kind == "constant" and not pc.scaling:
@@ -205,6 +225,7 @@ def from_config(
             regulariser=cc.regulariser,
             failure_cost=cc.failure_cost,
             failure_gradient=cc.failure_gradient,
+            feedforward=feedforward,
         )
     except PolicyError as exc:
         raise ConfigError(reworded(exc, "problem.policy", {"lower": "k_lb", "upper": "k_ub"}) or f"problem.policy: {exc}") from None

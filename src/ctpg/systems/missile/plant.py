@@ -34,9 +34,10 @@ XC_NAMES = ("x_int", "a_z_ref")
 #: Reference ``r`` indices: ``r = [a_z_cmd]``.
 R_AZ_CMD = 0
 
-#: Gain indices: ``K = [K_A, K_I, K_R]``.
-K_A, K_I, K_R = range(3)
+#: Gain indices: ``K = [K_A, K_I, K_R]``, and ``K_F`` of the autopilot with a command feedforward.
+K_A, K_I, K_R, K_F = range(4)
 GAIN_NAMES = ("K_A", "K_I", "K_R")
+GAIN_NAMES_FEEDFORWARD = (*GAIN_NAMES, "K_F")
 
 #: Plant parameter indices: ``params = [ca_scale, cn_scale, cm_scale, wa_scale, za_scale]``.
 P_CA, P_CN, P_CM, P_WA, P_ZA = range(5)
