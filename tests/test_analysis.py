@@ -214,7 +214,15 @@ def test_analyse_cases_of_a_system_writes_report_csv_json(pendulum, pendulum_p, 
     header = (tmp_path / "margins.csv").read_text().splitlines()[0].split(",")
     assert header[:4] == ["policy", "theta", "omega", "e"] and "gm_db" in header
     data = json.loads((tmp_path / "analysis.json").read_text())
-    assert len(data["cases"]["untrained"]["points"]) == 4
+    assert len(data["cases"]["untrained"]["points"]) == 4 and data["gains"] == "frozen" and "Gains scheduled" not in text
+    # gains=SCHEDULED: each point linearised with K differentiated through the scheduling variables, as analyse does
+    sched = analyse_cases(cases[:1], lambda c: operating_points(system, c.problem, c.p), gains=Gains.SCHEDULED)
+    direct = analyse(prob, np.asarray(pendulum_p), pts, gains=Gains.SCHEDULED)
+    assert sched.to_json()["gains"] == "scheduled"
+    np.testing.assert_allclose([r.cl_max_real for r in sched.first.rows], [r.cl_max_real for r in direct], rtol=1e-12)
+    assert max(abs(a.cl_max_real - b["cl_max_real"]) for a, b in zip(direct, rows, strict=True)) > 1e-4  # observed 6.6e-4: the coupling
+    write_analysis(sched, tmp_path / "scheduled", figures=False, title="pendulum")
+    assert "Gains scheduled: K is differentiated" in (tmp_path / "scheduled" / "report.md").read_text()
 
 
 # ----------------------------------------------------------------------- the missile, one small point set

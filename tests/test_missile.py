@@ -493,13 +493,16 @@ def test_signoff_case():
     at low alpha (a disk skewed toward gain increase guaranteeing an upper 6 dB and 30 deg; where the
     airframe is unstable, at Mach 2.7 to 2.9 and alpha 2 deg and at Mach 2.7 and 2.8 and alpha 0, one
     skewed toward gain decrease guaranteeing a lower 6 dB; 3 dB / 20 deg with a stability margin at the
-    weak-airframe corner), network seed 1, 7 augmented-Lagrangian rounds, no mining."""
+    weak-airframe corner), the three-loop autopilot with the command feedforward K_F, network seed 1,
+    7 augmented-Lagrangian rounds, no mining."""
     from ctpg.model.requirements import Margins, disk_gain_phase
     from ctpg.runs import config as cfgmod
 
     cfg = cfgmod.load("missile", "signoff")
     prob = cfgmod.build_problem(cfg)
     assert cfg.experiment.seed == 1
+    assert prob.structure.feedforward and prob.names.K == ("K_A", "K_I", "K_R", "K_F") and prob.n_params == 194
+    assert prob.policy.inner.upper[3] == -prob.policy.inner.lower[3] == ms.K_F_MAX
     assert len(prob.scenarios) == 3 * 72 and prob.theta.shape == (216, 5) and np.ptp(prob.theta[:, 2]) > 0.3
     commands = [-100.0, -75.0, -50.0, 50.0, 75.0, 100.0]
     grid = ms.scenario_grid(az_cmd=commands)
@@ -571,6 +574,7 @@ def test_feedforward_autopilot_equations_and_config():
     u = ap.control(0.0, xc, y, r, jnp.array([1.5, 0.1, 0.7, 2e-3]))
     np.testing.assert_allclose(u[0], 0.1 * 0.3 + 0.7 * 0.2 + 2e-3 * 40.0, rtol=1e-14)
     three = ms.ThreeLoopAutopilot()
+    assert ap.trim_note().endswith("K_I x_int + K_R q + K_F a_z_ref = delta)") and three.trim_note().endswith("K_R q = delta)")
     np.testing.assert_array_equal(ap.dynamics(0.0, xc, y, r, jnp.array([1.5, 0.1, 0.7, 2e-3])),
                                   three.dynamics(0.0, xc, y, r, jnp.array([1.5, 0.1, 0.7])))
     pr = ms.from_config(structure="three_loop_feedforward")

@@ -52,6 +52,7 @@ from ctpg.signoff.montecarlo import (
 from ctpg.signoff.operating_points import operating_points
 from ctpg.solve import distributed
 from ctpg.solve.ensemble import Ensemble
+from ctpg.solve.linearise import Gains
 from ctpg.solve.results import STATUS_NAMES, finite_or_none
 
 
@@ -461,18 +462,21 @@ def analysis_cases(run_dir: Path, compare: Sequence[str | Path]) -> tuple[list[C
 
 
 def analyse_run(run_dir: str | Path, *, out: str | Path | None = None, compare: Sequence[str | Path] = (),
-                grid: Mapping[str, Sequence[float]] | None = None, figures: bool = True, progress: bool = True) -> dict[str, Any]:
+                grid: Mapping[str, Sequence[float]] | None = None, gains: Gains = Gains.FROZEN, figures: bool = True,
+                progress: bool = True) -> dict[str, Any]:
     """``ctpg analyse``: the trained policy of ``run_dir`` (and the untrained one, and each ``compare`` run's)
     at its system's operating points (:func:`ctpg.signoff.margins.analyse_cases`), written to ``out`` (default
-    ``RUN_DIR/analysis``, :func:`ctpg.reporting.analysis.write_analysis`). Returns ``analysis.json``'s content
+    ``RUN_DIR/analysis``, :func:`ctpg.reporting.analysis.write_analysis`); ``gains`` as there. Returns ``analysis.json``'s content
     with ``files``. Raises :class:`ctpg.runs.recorder.RunError` for a directory that is not a run,
     :class:`ctpg.solve.linearise.AnalysisError` when the system has no operating points."""
     run_dir = Path(run_dir)
-    command = "ctpg analyse " + " ".join([str(run_dir), *(f"--compare {c}" for c in compare)])
+    command = "ctpg analyse " + " ".join([str(run_dir), *(f"--compare {c}" for c in compare),
+                                          *(["--gains", gains.value] if gains is not Gains.FROZEN else [])])
     cases, systems = analysis_cases(run_dir, compare)
     bar = progress_bar(len(cases), unit="policy", desc="analyse", enabled=progress)
     try:
-        result = analyse_cases(cases, lambda c: operating_points(systems[c.name], c.problem, c.p, grid), on_case=lambda c: bar.update(1))
+        result = analyse_cases(cases, lambda c: operating_points(systems[c.name], c.problem, c.p, grid), gains=gains,
+                               on_case=lambda c: bar.update(1))
     finally:
         bar.close()
     files = write_analysis(result, run_dir / "analysis" if out is None else Path(out), figures=figures, title=str(run_dir),

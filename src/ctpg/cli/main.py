@@ -296,7 +296,10 @@ def cmd_analyse(args: argparse.Namespace) -> int:
     from ctpg.runs import config as cfgmod
 
     grid = cfgmod.read_grid(args.grid) if args.grid else None
-    res = jobs.analyse_run(args.run_dir, out=args.out, compare=args.compare or (), grid=grid, progress=not args.json)
+    from ctpg.solve.linearise import Gains
+
+    res = jobs.analyse_run(args.run_dir, out=args.out, compare=args.compare or (), grid=grid, gains=Gains(args.gains),
+                           progress=not args.json)
     if args.json:
         _print_json({"points": [{k: v for k, v in p.items() if k != "poles"} for p in res["points"]], "worst": res["worst"],
                      "cases": {name: {"worst": c["worst"], "worst_in_envelope": c["worst_in_envelope"]}
@@ -455,6 +458,9 @@ def parser() -> argparse.ArgumentParser:
                    "(missile: h, mach, alpha_deg; wing_rock: phi_ref_deg, scale, t_over_T)")
     p.add_argument("--compare", nargs="+", metavar="[LABEL=]RUN_DIR",
                    help="other runs of the problem to analyse beside it (the constant case), named LABEL or by their config's case")
+    p.add_argument("--gains", choices=("frozen", "scheduled"), default="frozen",
+                   help="frozen (default): the gains held at each point's value, the classical frozen-point analysis; "
+                        "scheduled: also linearise the schedule's dependence on the scheduling variables")
     p.set_defaults(func=cmd_analyse)
 
     p = sub.add_parser("export", help="write the trained schedule out: schedule.json, a NumPy schedule.py, gain tables, export.md")

@@ -15,6 +15,7 @@ from ctpg.reporting.figures import new_figure, save
 from ctpg.reporting.files import atomic_write_text, write_json
 from ctpg.reporting.text import fmt
 from ctpg.signoff.margins import CSV_KEYS, GM_REF_DB, PM_REF_DEG, Analysis
+from ctpg.solve.linearise import Gains
 
 
 def _fmt(v: Any) -> str:
@@ -152,6 +153,9 @@ def _report(analysis: Analysis, title: str, command: str, figs: Sequence[Path]) 
     notes = list(by_note) if len(by_note) == 1 else [f"{', '.join(names)}: {note}" for note, names in by_note.items()]
     lines = [f"# Frozen-point analysis of {title}", "", *([f"Made with `{command}`.", ""] if command else []),
              *[line for n in notes for line in (n, "")],
+             *(["Gains scheduled: K is differentiated through the scheduling variables too (the schedule's own "
+                "coupling into the loop), not held at the point's value as in the classical frozen-point analysis.", ""]
+               if analysis.gains is Gains.SCHEDULED else []),
              f"Grid: {' x '.join(f'{len(v)} {k}' for k, v in pts.axes.items())} = {len(pts)} points; "
              + "; ".join(f"{k} {_fmt(float(v[0]))} .. {_fmt(float(v[-1]))}" for k, v in pts.axes.items()) + ". "
              f"Reference line (shown, not enforced): GM >= {GM_REF_DB:g} dB and PM >= {PM_REF_DEG:g} deg with a stable closed loop. "

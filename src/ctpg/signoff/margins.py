@@ -349,6 +349,7 @@ class Analysis:
 
     cases: list[CaseAnalysis]
     envelope: Envelope | None
+    gains: Gains = Gains.FROZEN
 
     @property
     def first(self) -> CaseAnalysis:
@@ -357,14 +358,15 @@ class Analysis:
     def to_json(self) -> dict[str, Any]:
         """``analysis.json``: ``cases`` by name, and the first case's ``points`` and ``worst``."""
         cases = {c.name: c.to_json() for c in self.cases}
-        return {"cases": cases, "points": cases[self.first.name]["points"], "worst": self.first.worst}
+        return {"cases": cases, "points": cases[self.first.name]["points"], "worst": self.first.worst, "gains": self.gains.value}
 
 
 def analyse_cases(cases: Sequence[Case], operating_points: Callable[[Case], OperatingPoints], *,
-                  on_case: Callable[[CaseAnalysis], None] | None = None) -> Analysis:
+                  gains: Gains = Gains.FROZEN, on_case: Callable[[CaseAnalysis], None] | None = None) -> Analysis:
     """Each case's policy at its own operating points (``operating_points(case)``, e.g. its system's trim at
-    its parameters; then :func:`analyse`); the first case's training simulations give the envelope.
-    ``on_case`` is called after each case (progress)."""
+    its parameters; then :func:`analyse` with ``gains``: frozen, the classical reading, or scheduled, the
+    schedule's dependence on the scheduling variables linearised too); the first case's training
+    simulations give the envelope. ``on_case`` is called after each case (progress)."""
     require(len(cases) > 0, AnalysisError, "analyse_cases", "cases", "needs at least one case", len(cases))
     envelope: Envelope | None = None
     done: list[CaseAnalysis] = []
@@ -372,7 +374,7 @@ def analyse_cases(cases: Sequence[Case], operating_points: Callable[[Case], Oper
         t0 = time.perf_counter()
         pts = operating_points(case)
         t1 = time.perf_counter()
-        rows = analyse(case.problem, case.p, pts)
+        rows = analyse(case.problem, case.p, pts, gains=gains)
         t2 = time.perf_counter()
         if i == 0:
             envelope = training_envelope(case.problem, case.p, pts)
@@ -386,4 +388,4 @@ def analyse_cases(cases: Sequence[Case], operating_points: Callable[[Case], Oper
                                  check_requirements(case.problem, case.p)))
         if on_case is not None:
             on_case(done[-1])
-    return Analysis(done, envelope)
+    return Analysis(done, envelope, gains)

@@ -125,7 +125,8 @@ class ThreeLoopAutopilot(AbstractStructure, AbstractTrimmable):
         return (XC_AZ_REF,)
 
     def trim_note(self) -> str:
-        return "controller consistent with the trim fin (a_z_cmd = a_z, K_I x_int + K_R q = delta)"
+        ff = " + K_F a_z_ref" if self.feedforward else ""
+        return f"controller consistent with the trim fin (a_z_cmd = a_z, K_I x_int + K_R q{ff} = delta)"
 
 
 def reference_model_az(t: Array | float, a_z_cmd: float, tau_ref: float = TAU_REF) -> Array:
