@@ -63,8 +63,8 @@ Controller state ``x_c = [x_int, a_z_ref]`` (both start at 0), reference
 ``[problem] structure = "three_loop_feedforward"`` (``ThreeLoopAutopilot(feedforward=True)``) adds a
 fourth scheduled gain, a command feedforward outside the loop: ``delta_c = K_I x_int + K_R q + K_F a_z_ref``
 (the policy's last layer then has four outputs, ``K_F`` in ``[-K_F_MAX, K_F_MAX]``). It leaves every
-frozen-point margin as the three loop gains set it and changes only the tracking (issue #21,
-``docs/signoff.md``).
+frozen-point margin as the three loop gains set it (its own dependence on alpha enters the loop only
+through the schedule: ``ctpg analyse --gains scheduled``; issue #21, ``docs/signoff.md``).
 
 Policy (gain scheduling network; paper, eq. (14))
 -------------------------------------------------

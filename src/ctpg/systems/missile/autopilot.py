@@ -71,7 +71,9 @@ class ThreeLoopAutopilot(AbstractStructure, AbstractTrimmable):
     model to the fin: the fin the airframe needs for the reference acceleration is commanded at once
     instead of waiting for the integrator. It lies outside the loop broken at the fin (``a_z_ref`` is
     held in the linearisation), so the frozen-point margins and poles of a schedule are those of its
-    ``(K_A, K_I, K_R)``; it changes only the tracking. The paper's structure is ``feedforward=False``.
+    ``(K_A, K_I, K_R)``. Scheduled on ``|alpha|`` like them, it does enter the loop through the
+    schedule, which the frozen reading ignores and ``Gains.SCHEDULED`` linearises
+    (``ctpg analyse --gains scheduled``). The paper's structure is ``feedforward=False``.
 
     Trim (:class:`ctpg.model.structures.AbstractTrimmable`): consistent with the trim fin, the command
     is the trim normal acceleration (``a_z_cmd = a_z_ref = a_z``) and the one unknown is ``x_int``
