@@ -273,6 +273,12 @@ def test_train_and_analyse_a_missile_run_with_a_requirement(tmp_path, capsys):
     checked = data["cases"]["learned"]["requirements"]["low_alpha"]
     assert len(checked["points"]) == 2 and checked["passed"] == sum(p["pass"] for p in checked["points"])
     assert checked["passed"] == 2 and data["cases"]["untrained"]["requirements"]["low_alpha"]["passed"] == 0  # the effect
+    # --gains scheduled: the same points with the schedule's coupling linearised, said in the report
+    assert cli.main(["analyse", str(out), "--grid", str(grid), "--gains", "scheduled", "--out", str(tmp_path / "sched")]) == 0
+    sched = json.loads((tmp_path / "sched" / "analysis.json").read_text())
+    assert (data["gains"], sched["gains"]) == ("frozen", "scheduled")
+    assert "--gains scheduled`." in (tmp_path / "sched" / "report.md").read_text()
+    assert [p["cl_max_real"] for p in sched["points"]] != [p["cl_max_real"] for p in data["points"]]
     # a run started from given parameters is compared with them ("initial"), not with the untrained network
     from ctpg.cli import jobs
 
