@@ -344,7 +344,7 @@ def test_interpolating_vs_finite_differences(problem):
         fd = (8 * (J(pr.p0 + eps * v) - J(pr.p0 - eps * v)) - (J(pr.p0 + 2 * eps * v) - J(pr.p0 - 2 * eps * v))) / (
             12 * eps
         )
-        # observed relative errors 1e-12 (K_F alone) and 8e-9 1e-8 ... 3e-8
+        # observed relative errors 1e-8 ... 3e-8
         np.testing.assert_allclose(g @ v, fd, rtol=1e-6)
 
 
@@ -608,7 +608,7 @@ def test_feedforward_leaves_frozen_margins_and_buys_tracking():
     tight = pr.with_(scenarios=pr.scenarios.subset([2, 6, 8]),  # a_z_cmd -50, 50, 100 at 5 km and 700 m/s
                      solver=SolverSettings(rtol=1e-10, atol=1e-12, save_dt=0.01, max_steps=20000), cost=Cost(ms.running_cost))
     ens = Ensemble(tight, Interpolating())
-    # these fixed gains overshoot the reference here (to 88 for 50 m/s^2 at 0.6 s), and the feedforward that
+    # these fixed gains overshoot the reference here (to about 84 for 50 m/s^2 near 0.6 s), and the feedforward that
     # lowers the cost opposes the fin the trim needs, damping the overshoot: J 20.17 -> 18.43
     p0, p1 = jnp.array([1.0, 0.05, 1.0, 0.0]), jnp.array([1.0, 0.05, 1.0, -1e-3])
     J0, J1 = float(ens.cost(p0).J), float(ens.cost(p1).J)

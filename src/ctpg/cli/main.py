@@ -294,10 +294,9 @@ def cmd_plot(args: argparse.Namespace) -> int:
 def cmd_analyse(args: argparse.Namespace) -> int:
     from ctpg.cli import jobs
     from ctpg.runs import config as cfgmod
-
-    grid = cfgmod.read_grid(args.grid) if args.grid else None
     from ctpg.solve.linearise import Gains
 
+    grid = cfgmod.read_grid(args.grid) if args.grid else None
     res = jobs.analyse_run(args.run_dir, out=args.out, compare=args.compare or (), grid=grid, gains=Gains(args.gains),
                            progress=not args.json)
     if args.json:

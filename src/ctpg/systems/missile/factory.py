@@ -25,7 +25,7 @@ from ctpg.systems.missile.autopilot import (
     make_policy,
     running_cost,
 )
-from ctpg.systems.missile.plant import GAIN_NAMES, GAIN_NAMES_FEEDFORWARD, MissileConstants, MissilePlant, valid_region
+from ctpg.systems.missile.plant import MissileConstants, MissilePlant, valid_region
 from ctpg.systems.missile.settings import (
     AZ_CMD,
     FAILURE_COST,
@@ -197,7 +197,7 @@ def from_config(
         return missile_lpv.make_problem(seed, pc, sc, cc, missile_lpv.lpv_kwargs(lpv))
     if lpv:
         raise ConfigError("problem.lpv: only used with problem.structure = \"lpv\"")
-    names = GAIN_NAMES_FEEDFORWARD if feedforward else GAIN_NAMES
+    names = ThreeLoopAutopilot(feedforward=feedforward).gain_names()
     n = len(names)
     if len(pc.widths) < 2 or pc.widths[0] != 3 or pc.widths[-1] != n:
         raise ConfigError(f"problem.policy.widths: the missile policy of structure {structure!r} maps 3 inputs to "
