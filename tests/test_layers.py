@@ -57,9 +57,18 @@ def _layer(mod: str) -> str | None:
 FILES = sorted(SRC.rglob("*.py"))
 
 
+#: Modules beside the layer folders: below every layer, importing nothing of ctpg (the error family).
+FLOOR = {"ctpg.errors"}
+
+
 def test_every_module_is_in_a_layer_folder():
-    outside = [_module(f) for f in FILES if _layer(_module(f)) not in (*LAYERS, "systems", None)]
+    outside = [_module(f) for f in FILES if _layer(_module(f)) not in (*LAYERS, "systems", None) and _module(f) not in FLOOR]
     assert outside == []
+
+
+def test_the_floor_imports_nothing_of_ctpg():
+    """``ctpg.errors`` sits below the model layer: every layer may import it, so it imports no ctpg module."""
+    assert {m: _imports(SRC / (m.split(".", 1)[1] + ".py")) for m in FLOOR} == {m: [] for m in FLOOR}
 
 
 def upward_imports(src: Path) -> list[str]:
@@ -72,7 +81,7 @@ def upward_imports(src: Path) -> list[str]:
             continue
         for line, mod in _imports(f, src):
             lb = _layer(mod)
-            if lb is None or lb == la:
+            if lb is None or lb == la or mod in FLOOR:
                 continue
             if la == "systems":
                 ok = lb in SYSTEM_USES

@@ -43,6 +43,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from ctpg.errors import UsageError
 from ctpg.model.problem import Problem
 from ctpg.reporting.files import atomic_write_text
 from ctpg.reporting.text import fmt
@@ -149,9 +150,9 @@ def run_benchmark(
     turns those into ``None``.
     """
     if repeats < 1:
-        raise ValueError(f"repeats must be >= 1, got {repeats}")
+        raise UsageError(f"repeats must be >= 1, got {repeats}")
     if warmup < 0:
-        raise ValueError(f"warmup must be >= 0, got {warmup}")
+        raise UsageError(f"warmup must be >= 0, got {warmup}")
     p = check_parameters(problem, p)
     n = len(problem.scenarios)
 
@@ -257,7 +258,7 @@ def setup(problem_name: str, n_scenarios: int | None = None, case: str | None = 
     n_all = len(problem.scenarios)
     if n_scenarios is not None:
         if not 1 <= n_scenarios <= n_all:
-            raise ValueError(f"--scenarios must be between 1 and {n_all}, got {n_scenarios}")
+            raise UsageError(f"--scenarios must be between 1 and {n_all}, got {n_scenarios}")
         problem = problem.with_(scenarios=problem.scenarios.subset(range(n_scenarios)))
     methods = {name: cfgmod.gradient_method(cfg, name) for name in cfgmod.METHOD_NAMES}
     # the paper's free backward solve beside the default, which steps on the forward grid
@@ -276,13 +277,13 @@ def setup(problem_name: str, n_scenarios: int | None = None, case: str | None = 
 def main(args: argparse.Namespace) -> int:
 
     if args.repeats < 1:
-        raise ValueError(f"--repeats must be >= 1, got {args.repeats}")
+        raise UsageError(f"--repeats must be >= 1, got {args.repeats}")
     started = rundir.meta()
     problem, p, methods, settings = setup(args.problem, args.scenarios)
     if args.methods:
         unknown = [m for m in args.methods if m not in methods]
         if unknown:
-            raise ValueError(f"--methods: unknown method(s) {unknown}; known: {', '.join(methods)}")
+            raise UsageError(f"--methods: unknown method(s) {unknown}; known: {', '.join(methods)}")
         methods = {m: methods[m] for m in methods if m in args.methods}
     settings.update(repeats=args.repeats, warmup=1, timer="time.perf_counter", step_counts="summed over scenarios",
                     reference={"method": "direct", "rtol": REFERENCE_RTOL, "atol": REFERENCE_ATOL, "max_steps": REFERENCE_MAX_STEPS})

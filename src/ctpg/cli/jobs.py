@@ -24,7 +24,8 @@ from typing import Any
 import numpy as np
 
 from ctpg.cli import interrupts
-from ctpg.model._validation import ConfigError, invalid, section_from_dict
+from ctpg.errors import UsageError
+from ctpg.model.checks import ConfigError, invalid, section_from_dict
 from ctpg.model.policies import Constant
 from ctpg.model.problem import Problem
 from ctpg.model.signals import column_names
@@ -126,7 +127,7 @@ def train(
                 for section, keys in (resume_changes or {}).items():
                     bad = sorted(set(keys) - set(RESUMABLE_CHANGES.get(section, ())))
                     if bad:
-                        raise ValueError(f"--resume cannot change {', '.join(f'{section}.{k}' for k in bad)}")
+                        raise UsageError(f"--resume cannot change {', '.join(f'{section}.{k}' for k in bad)}")
                 if resume_changes:
                     cfg = cfg.replace(**resume_changes)
             else:
@@ -167,7 +168,7 @@ def plot_run(out: Path) -> list[Path]:
 
     run = _load_run(out)
     if run.problem is None:
-        raise ValueError(f"{out}: no config.toml, so the problem is unknown; use ctpg.reporting.figures.run_figures from Python")
+        raise UsageError(f"{out}: no config.toml, so the problem is unknown; use ctpg.reporting.figures.run_figures from Python")
     return fig.run_figures(run.problem, run.params_best, run.history, Path(out) / "figures")
 
 
@@ -186,14 +187,14 @@ def run_config(run: Path, problem: str, cfg: ExperimentConfig, *, explicit: bool
     rcfg = cfgmod.from_dict(cfgmod.read_toml(run / "config.toml"))
     theirs = rcfg.experiment.problem
     if theirs != problem and cfgmod.resolve_system(theirs).factory is not cfgmod.resolve_system(problem).factory:
-        raise ValueError(f"--params {run}: that run trained {theirs}, not {problem}")
+        raise UsageError(f"--params {run}: that run trained {theirs}, not {problem}")
     if explicit:
         a, b = rcfg.to_dict(), cfg.to_dict()
         diff = [f"{sec}.{k}: {a.get(sec, {}).get(k)!r} in {run / 'config.toml'}, {b.get(sec, {}).get(k)!r} here"
                 for sec in _PROBLEM_SECTIONS for k in sorted(set(a.get(sec, {})) | set(b.get(sec, {})))
                 if k not in ("seed", "schedule") and a.get(sec, {}).get(k) != b.get(sec, {}).get(k)]
         if diff:
-            raise ValueError(f"--params {run} goes with the run's own config, which differs from the one given: "
+            raise UsageError(f"--params {run} goes with the run's own config, which differs from the one given: "
                              + "; ".join(diff) + f" (drop --case/--config, or pass {run / 'params_best.npy'} to use the "
                              "parameters on that config)")
     return rcfg
@@ -220,7 +221,7 @@ def evaluate(cfg: ExperimentConfig, *, params: str | None = None, init: str | No
     ``wall_s_all``); the first call is timed too, so ``repeats >= 3`` gives a steady figure.
     """
     if repeats < 1:
-        raise ValueError(f"--repeats must be >= 1, got {repeats}")
+        raise UsageError(f"--repeats must be >= 1, got {repeats}")
     built = _build(cfg, method=method)
     prob = built.problem
     p = starting_params(prob, params, init)
@@ -294,11 +295,11 @@ def simulate_job(cfg: ExperimentConfig, *, gains: tuple[float, ...] | None = Non
     if gains is not None:
         n = prob.structure.n_gains
         if len(gains) != n:
-            raise ValueError(f"--gains: the problem has {n} gains ({', '.join(prob.names.K)}), got {len(gains)} numbers")
+            raise UsageError(f"--gains: the problem has {n} gains ({', '.join(prob.names.K)}), got {len(gains)} numbers")
         traj = simulate(prob, None, policy=Constant(list(gains), prob.p0.dtype))
     else:
         if params is None:
-            raise ValueError("simulate needs --gains or --params")
+            raise UsageError("simulate needs --gains or --params")
         traj = simulate(prob, rundir.load_params(params, prob.n_params))
     names = prob.names
     out = {
@@ -361,7 +362,7 @@ def reproduce(out: Path, *, problem: str = cfgmod.DEFAULT, cases: tuple[str, ...
 
     entry = cfgmod.BUILTIN.get(problem)
     if entry is None:
-        raise ValueError(f"reproduce: {problem!r} is not a built-in problem with cases ({', '.join(cfgmod.BUILTIN)})")
+        raise UsageError(f"reproduce: {problem!r} is not a built-in problem with cases ({', '.join(cfgmod.BUILTIN)})")
     cases = tuple(cases or entry.reproduced or entry.cases)
     paper = dict(entry.paper_table or {})
     out = Path(out)

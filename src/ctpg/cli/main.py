@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from ctpg.cli import interrupts
+from ctpg.errors import UsageError
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 
@@ -95,7 +96,7 @@ def _refuse_resume_flags(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
     if args.config is not None:
         contradict.append(f"--config {args.config} (a resumed run keeps its own config.toml)")
     if contradict:
-        raise ValueError("--resume continues the run as recorded in its config.toml; refused: " + "; ".join(contradict)
+        raise UsageError("--resume continues the run as recorded in its config.toml; refused: " + "; ".join(contradict)
                          + ". Only --adam-iters and --bfgs-iters may change (e.g. --resume --bfgs-iters 1500 extends a finished run)")
     changes: dict[str, dict[str, Any]] = {}
     if args.adam_iters is not None:
@@ -110,10 +111,10 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     changes: dict[str, dict[str, Any]] = {}
     if args.stop_after is not None and args.stop_after < 1:
-        raise ValueError(f"--stop-after must be >= 1 (iterations in total, the initial point included), got {args.stop_after}")
+        raise UsageError(f"--stop-after must be >= 1 (iterations in total, the initial point included), got {args.stop_after}")
     if args.resume:
         if args.out is None:
-            raise ValueError("--resume needs --out RUN_DIR (the run to continue)")
+            raise UsageError("--resume needs --out RUN_DIR (the run to continue)")
         changes = _refuse_resume_flags(args)
         cfg = None
         out = Path(args.out)
@@ -124,7 +125,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             case += f"-{cfg.experiment.schedule}"
         out = Path(args.out) if args.out else Path("runs") / f"{_run_name(args.problem)}{case}-{time.strftime('%Y%m%d-%H%M%S')}"
     if args.accept_changes and not args.resume:
-        raise ValueError("--accept-changes goes with --resume (it lets a run continue on a changed problem)")
+        raise UsageError("--accept-changes goes with --resume (it lets a run continue on a changed problem)")
     summ = experiment.train(cfg, out, resume=args.resume, resume_changes=changes, stop_after=args.stop_after,
                             progress=not args.no_progress, figures=not args.no_figures, accept_changes=args.accept_changes)
     if "final_J" not in summ:  # another process than 0 of a multi-process run: process 0 reports

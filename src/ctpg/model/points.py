@@ -12,11 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from ctpg.model._validation import require
-
-
-class AnalysisError(ValueError):
-    """Bad input to the analysis (a point of the wrong size, an unknown channel, no operating points)."""
+from ctpg.errors import AnalysisError
+from ctpg.model.checks import require
 
 
 @dataclasses.dataclass(frozen=True)

@@ -29,7 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from ctpg.model._validation import invalid
+from ctpg.errors import PolicyError
+from ctpg.model.checks import invalid
 
 Array = jax.Array
 
@@ -42,10 +43,6 @@ ACTIVATIONS: dict[str, Callable[[Array], Array]] = {
     "identity": lambda z: z,
     "linear": lambda z: z,
 }
-
-
-class PolicyError(ValueError):
-    """Bad policy definition (bounds, widths, activations)."""
 
 
 def glorot_uniform(key: Array, n_in: int, n_out: int, dtype: jnp.dtype) -> Array:

@@ -40,7 +40,7 @@ def _name(dtype: Any, what: str) -> str:
     except TypeError:
         name = None
     if name not in _CHOICES:
-        from ctpg.model._validation import ConfigError
+        from ctpg.model.checks import ConfigError
 
         raise ConfigError(f"{what}: must be float64 or float32, got {dtype!r}")
     return name

@@ -34,17 +34,14 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from ctpg.model._validation import invalid, require
+from ctpg.errors import ProblemError
+from ctpg.model.checks import invalid, require
 from ctpg.model.precision import problem_dtype
 from ctpg.model.requirements import AbstractRequirement, requirement_names
 from ctpg.model.scenarios import Scenarios
 from ctpg.model.signals import SignalNames
 
 Array = jax.Array
-
-
-class ProblemError(ValueError):
-    """A problem definition is inconsistent; the message names the piece."""
 
 
 @runtime_checkable

@@ -37,15 +37,12 @@ from typing import Any
 
 import numpy as np
 
-from ctpg.model._validation import require
+from ctpg.errors import RequirementError
+from ctpg.model.checks import require
 from ctpg.model.points import OperatingPoints
 
 #: A bound: one number for every point, one per point, or a function of the points' coordinates.
 Bound = float | np.ndarray | Callable[[Mapping[str, np.ndarray]], Any]
-
-
-class RequirementError(ValueError):
-    """A requirement that cannot be met as stated (a bad bound, points of the wrong size, an unknown channel)."""
 
 
 def disk_gain_phase(alpha: float, skew: float = 0.0) -> tuple[float, float, float]:

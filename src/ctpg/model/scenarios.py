@@ -22,13 +22,10 @@ from collections.abc import Callable, Mapping, Sequence
 import jax
 import numpy as np
 
-from ctpg.model._validation import invalid
+from ctpg.errors import ScenarioError
+from ctpg.model.checks import invalid
 
 Build = Callable[[Mapping[str, float]], tuple[Sequence[float], Sequence[float]]]
-
-
-class ScenarioError(ValueError):
-    """Bad scenario definition; the message names the offending variable."""
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

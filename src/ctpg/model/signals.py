@@ -15,11 +15,9 @@ import dataclasses
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from ctpg.errors import SignalError
+
 GROUPS = ("x", "xc", "y", "r", "u", "K", "inputs")
-
-
-class SignalError(ValueError):
-    """Signal names that do not fit the problem (wrong count, duplicates, unknown name)."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -33,13 +33,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ctpg.model._validation import invalid, require
+from ctpg.errors import StructureError
+from ctpg.model.checks import invalid, require
 
 Array = jax.Array
-
-
-class StructureError(ValueError):
-    """A structure's definition is inconsistent (sizes, masks, matrices); the message names the field."""
 
 
 class AbstractStructure(eqx.Module):

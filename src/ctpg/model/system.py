@@ -17,11 +17,8 @@ import dataclasses
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from ctpg.model._validation import require
-
-
-class SystemDefinitionError(ValueError):
-    """A system's description is inconsistent (a default case it does not list, say)."""
+from ctpg.errors import SystemDefinitionError
+from ctpg.model.checks import require
 
 
 @dataclasses.dataclass(frozen=True)

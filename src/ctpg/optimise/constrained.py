@@ -35,7 +35,7 @@ from typing import Any
 
 import numpy as np
 
-from ctpg.model._validation import require
+from ctpg.model.checks import require
 from ctpg.optimise.records import Evaluation
 
 

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from ctpg.errors import OptimiserError
 from ctpg.optimise.phases import AbstractPhase
 from ctpg.optimise.records import Callback, Driver, Evaluation, StopReason, TrainResult, TrainState
 from ctpg.solve.ensemble import Ensemble
@@ -103,10 +104,10 @@ def minimise(
     names = tuple(ph.name for ph in phases)
     if state is None:
         if p0 is None:
-            raise ValueError("minimise needs p0 or a state to resume")
+            raise OptimiserError("minimise needs p0 or a state to resume")
         state = TrainState(p=np.asarray(p0, dtype=float), phase_names=names)
     elif state.phase_names is not None and state.phase_names != names:
-        raise ValueError(f"the run was started with the phases {list(state.phase_names)}, not {list(names)}; "
+        raise OptimiserError(f"the run was started with the phases {list(state.phase_names)}, not {list(names)}; "
                          "resume it with the same phases (their iteration caps may change)")
     capped = state.capped
     if state.done and capped is not None and capped[0] == len(phases) - 1 and phases[-1].iterations > capped[1]:
@@ -114,7 +115,7 @@ def minimise(
         state.done, state.capped = False, None
         state.stops.pop()  # its iteration cap
     if target_J is not None and not np.isfinite(target_J):
-        raise ValueError(f"target_J: must be a finite number or None, got {target_J!r}")
+        raise OptimiserError(f"target_J: must be a finite number or None, got {target_J!r}")
     if getattr(evaluate, "has_hard", False):  # hard requirements: the augmented Lagrangian's rounds
         if state.multipliers is None:
             state.multipliers = evaluate.initial(state.p)

@@ -57,7 +57,8 @@ import numpy as np
 import optax
 import scipy.optimize as sopt
 
-from ctpg.model._validation import require
+from ctpg.errors import OptimiserError
+from ctpg.model.checks import require
 from ctpg.optimise.records import Driver, Evaluation, StopReason
 
 
@@ -152,7 +153,7 @@ class Adam(AbstractPhase):
             st.phase_state = {"opt_state": jax.tree_util.tree_map(np.asarray, opt.init(jnp.asarray(st.p)))}
         n = drv.n_scenarios
         if self.batch and n is None:
-            raise ValueError("adam.batch: minibatches need an evaluator that takes a subset (ctpg.optimise.driver.ensemble_evaluator)")
+            raise OptimiserError("adam.batch: minibatches need an evaluator that takes a subset (ctpg.optimise.driver.ensemble_evaluator)")
         while st.phase_iteration < self.iterations:
             p, ev = st.p, st.ev
             updates, opt_state = opt.update(jnp.asarray(ev.grad), st.phase_state["opt_state"], jnp.asarray(p))

@@ -52,6 +52,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
+from ctpg.errors import FigureError
 from ctpg.model.signals import SignalNames
 from ctpg.reporting.files import atomic_write_bytes
 from ctpg.signoff.simulation import Trajectories
@@ -140,7 +141,7 @@ def _colouring(labels: Mapping[str, Any] | None, names: SignalNames, N: int) -> 
     table = {k: np.asarray(v, float).ravel() for k, v in (labels or {}).items()}
     for k, v in table.items():
         if v.shape != (N,):
-            raise ValueError(f"scenario label {k!r} has {v.size} values for {N} scenarios")
+            raise FigureError(f"scenario label {k!r} has {v.size} values for {N} scenarios")
     varying = [k for k, v in table.items() if np.unique(v).size > 1]
     key = names.colour_by if names.colour_by in table else (varying[-1] if varying else None)
     plain = _Colouring(np.tile(matplotlib.colors.to_rgba("C0"), (N, 1)), None, None, "", "")
@@ -272,9 +273,9 @@ def learning_curves(
     dotted purple line.
     """
     if not curves:
-        raise ValueError("learning_curves: no curves given")
+        raise FigureError("learning_curves: no curves given")
     if x not in ("iteration", "evaluations"):
-        raise ValueError(f"learning_curves: x must be 'iteration' or 'evaluations', got {x!r}")
+        raise FigureError(f"learning_curves: x must be 'iteration' or 'evaluations', got {x!r}")
     single = len(curves) == 1
     first = next(iter(curves.values()))
     extras = (lambda r: r if isinstance(r, Mapping) else r.extra)
@@ -290,7 +291,7 @@ def learning_curves(
     subtitle = ""
     for k, (label, records) in enumerate(curves.items()):
         if len(records) == 0:
-            raise ValueError(f"learning_curves: curve {label!r} is empty")
+            raise FigureError(f"learning_curves: curve {label!r} is empty")
         it = np.array([float(_field(r, "iteration")) for r in records])
         if x == "evaluations":
             it = np.array([float(r.get("evaluations", 0) if isinstance(r, Mapping) else r.evaluations) for r in records])
@@ -515,7 +516,7 @@ def _surface_axes(names: SignalNames) -> tuple[str, str]:
     if names.surface is not None:
         return tuple(names.surface.axes)  # type: ignore[return-value]
     if len(inputs) < 2:
-        raise ValueError(f"gain surfaces need two policy inputs; the policy has {len(inputs)} ({', '.join(inputs)})")
+        raise FigureError(f"gain surfaces need two policy inputs; the policy has {len(inputs)} ({', '.join(inputs)})")
     return inputs[0], inputs[1]
 
 
@@ -535,12 +536,12 @@ def gain_surface_data(
     e.g. ``problem.policy_at(p)``; it must be traceable by JAX.
     """
     if n < 2:
-        raise ValueError(f"gain_surface_data: n must be >= 2, got {n}")
+        raise FigureError(f"gain_surface_data: n must be >= 2, got {n}")
     inputs = list(names.inputs or ())
     axes = _surface_axes(names)
     missing = [k for k in axes if k not in ranges] + [k for k in inputs if k not in axes and k not in held]
     if missing:
-        raise ValueError(f"gain_surface_data: no range or held value for {missing}")
+        raise FigureError(f"gain_surface_data: no range or held value for {missing}")
     A, B = np.meshgrid(*(np.linspace(float(ranges[k][0]), float(ranges[k][1]), n) for k in axes), indexing="ij")
     fixed = {k: float(held[k]) for k in inputs if k not in axes}
     grid = {axes[0]: A.ravel(), axes[1]: B.ravel()}
@@ -548,7 +549,7 @@ def gain_surface_data(
     dtype = jnp.zeros(()).dtype  # float64 when x64 is enabled
     K = np.asarray(jax.vmap(policy)(jnp.asarray(X, dtype)), float)
     if K.ndim != 2 or K.shape[0] != A.size:
-        raise ValueError(f"gain_surface_data: policy returned shape {K.shape[1:]} per input, expected (n_gains,)")
+        raise FigureError(f"gain_surface_data: policy returned shape {K.shape[1:]} per input, expected (n_gains,)")
     return GainSurface(axes=axes, a=A, b=B, gains=K.T.reshape(K.shape[1], n, n), held=fixed)
 
 

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from ctpg.errors import ValidationError
 from ctpg.model.scenarios import Scenarios
 from ctpg.reporting import figures as fig
 from ctpg.reporting.files import atomic_write_text
@@ -34,7 +35,7 @@ def write_validation(v: Validation, out: Path, *, figures_on: bool = True, comma
     atomic_write_text(out / "summary.json", json.dumps(v.to_json(command), indent=2, allow_nan=False) + "\n")
     if samples:
         if len(v.scenarios) < v.n:
-            raise ValueError(f"samples.csv: {len(v.scenarios)} of {v.n} scenarios were kept; stream it with SamplesCsv")
+            raise ValidationError(f"samples.csv: {len(v.scenarios)} of {v.n} scenarios were kept; stream it with SamplesCsv")
         write_samples_csv(out / "samples.csv", v.scenarios, v.results)
     atomic_write_text(out / "report.md", report_markdown(v.summaries, v.settings, command, requested=v.requested,
                                                          interrupted=v.interrupted))

@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from ctpg.model._validation import ConfigError, _coerce, _keys, reworded, section_from_dict
+from ctpg.model.checks import ConfigError, coerce, field_names, reworded, section_from_dict
 from ctpg.model.system import System
 from ctpg.optimise.constrained import AugmentedLagrangian
 from ctpg.optimise.phases import BFGS, Adam
@@ -131,7 +131,7 @@ def call_factory(factory: Callable[..., Any], table: Mapping[str, Any], seed: in
         hints = {}
     for key, value in kwargs.items():  # a plainly typed argument gets the value it says (hidden = 2.5 for an int is refused)
         if hints.get(key) in (int, float, bool, str):
-            kwargs[key] = _coerce(f"problem.{key}", value, hints[key])
+            kwargs[key] = coerce(f"problem.{key}", value, hints[key])
     try:
         problem = factory(**kwargs)
     except ConfigError:
@@ -216,7 +216,7 @@ class ExperimentConfig:
                 if v:
                     out[f.name] = [dict(t) for t in v]
                 continue
-            out[f.name] = dict(v) if isinstance(v, Mapping) else {k: getattr(v, k) for k in _keys(type(v))}
+            out[f.name] = dict(v) if isinstance(v, Mapping) else {k: getattr(v, k) for k in field_names(type(v))}
         return out
 
     def replace(self, **sections: Mapping[str, Any]) -> ExperimentConfig:
@@ -235,7 +235,7 @@ def from_dict(data: Mapping[str, Any]) -> ExperimentConfig:
             raise ConfigError(f"unknown config section [{sname}]; known: {', '.join(names)} "
                               f"(a problem's own settings go under [problem], e.g. [problem.{sname}])")
         if sname == "problem":
-            built[sname] = _coerce("problem", sdata, dict)
+            built[sname] = coerce("problem", sdata, dict)
         elif sname == "requirements":
             built[sname] = requirement_tables(sdata)
         else:
@@ -288,13 +288,13 @@ def requirement_tables(data: Any) -> tuple[dict[str, Any], ...]:
                               f"takes: {', '.join(known)}")
         for key, value in table.items():
             if key in ("hard",):
-                _coerce(f"{where}.{key}", value, bool)
+                coerce(f"{where}.{key}", value, bool)
             elif key in ("name",):
-                _coerce(f"{where}.{key}", value, str)
+                coerce(f"{where}.{key}", value, str)
             elif key == "channel":
-                _coerce(f"{where}.{key}", value, int)
+                coerce(f"{where}.{key}", value, int)
             elif key != "kind" and key != "at":
-                _coerce(f"{where}.{key}", value, float)
+                coerce(f"{where}.{key}", value, float)
         at = table.get("at")
         if not isinstance(at, Mapping):
             raise ConfigError(f"{where}.at: must be a table of operating-point grid axes, e.g. "

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from ctpg.errors import ResumeMismatch, RunError, UsageError
 from ctpg.model.policies import flat_layout
 from ctpg.model.problem import Problem
 from ctpg.model.signals import describe
@@ -43,15 +44,6 @@ from ctpg.solve.gradients import AbstractGradientMethod, Interpolating
 from ctpg.solve.results import finite_or_none
 
 PROBLEM_FILE = "problem.json"
-
-
-class RunError(ValueError):
-    """A run directory is missing, holds another problem's run, or cannot be read."""
-
-
-class ResumeMismatch(RunError):
-    """A resume with a problem other than the one the run was started with (:func:`changes`, or
-    another cost at the checkpointed parameters)."""
 
 
 def describe_problem(problem: Problem, method: AbstractGradientMethod, phases: Sequence[Any],
@@ -316,7 +308,7 @@ class RunRecorder(AbstractObserver):
                  target_J: float | None, log: Callable[[str], None], sources: Sequence[str | Path] = (),
                  accept_changes: bool = False):
         if not 1 <= int(checkpoint_every) <= 50:
-            raise ValueError(f"checkpoint_every: must be in 1..50, got {checkpoint_every}")
+            raise UsageError(f"checkpoint_every: must be in 1..50, got {checkpoint_every}")
         self.out, self.resume, self.checkpoint_every, self.figures = Path(out), resume, checkpoint_every, figures
         self.summary_extra, self.target_J, self.log = summary_extra, target_J, log
         self.sources, self.accept_changes = tuple(sources), accept_changes

@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from ctpg.errors import CheckpointError, ParameterError, RunLockedError
 from ctpg.optimise.records import Record, StopReason, TrainState
 from ctpg.reporting.files import atomic_write_bytes, write_json
 
@@ -104,10 +105,6 @@ def meta(extra: dict[str, Any] | None = None) -> dict[str, Any]:
 CHECKPOINT = "checkpoint.pkl"
 PREVIOUS_CHECKPOINT = "checkpoint.prev.pkl"
 _MAGIC = b"ctpg-checkpoint 1 sha256="
-
-
-class CheckpointError(ValueError):
-    """No usable checkpoint: missing, truncated, corrupt, or not a ctpg optimiser state."""
 
 
 def save_checkpoint(run_dir: Path, state: TrainState) -> None:
@@ -202,10 +199,6 @@ def load_checkpoint(run_dir: Path, warn: Any = None) -> TrainState:
                 warn(msg)
         return state
     raise CheckpointError(f"no usable checkpoint in {run_dir}: {'; '.join(problems)}")
-
-
-class RunLockedError(RuntimeError):
-    """Another live process is writing the run directory."""
 
 
 class RunLock:
@@ -311,32 +304,32 @@ def load_params(path: str | Path, n: int | None = None) -> np.ndarray:
         try:
             p = np.load(path, allow_pickle=False)
         except (ValueError, OSError, EOFError) as exc:
-            raise ValueError(f"{path}: not a readable .npy array of numbers ({exc})") from None
+            raise ParameterError(f"{path}: not a readable .npy array of numbers ({exc})") from None
     elif path.suffix == ".json":
         try:
             data = json.loads(path.read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ValueError(f"{path}: not valid JSON ({exc}); expected {expected}") from None
+            raise ParameterError(f"{path}: not valid JSON ({exc}); expected {expected}") from None
         if isinstance(data, dict):
             if "best" not in data:
-                raise ValueError(f"{path}: has no \"best\" entry (keys: {', '.join(map(str, data)) or 'none'}); expected {expected}")
+                raise ParameterError(f"{path}: has no \"best\" entry (keys: {', '.join(map(str, data)) or 'none'}); expected {expected}")
             data = data["best"]
         if not isinstance(data, list):
-            raise ValueError(f"{path}: holds a {type(data).__name__}, not a list; expected {expected}")
+            raise ParameterError(f"{path}: holds a {type(data).__name__}, not a list; expected {expected}")
         bad = next((v for v in data if isinstance(v, bool) or not isinstance(v, int | float)), None)
         if bad is not None:
             what = "a nested list" if isinstance(bad, list) else f"{bad!r} ({type(bad).__name__})"
-            raise ValueError(f"{path}: holds {what} where a number belongs; expected {expected}")
+            raise ParameterError(f"{path}: holds {what} where a number belongs; expected {expected}")
         p = np.asarray(data, dtype=float)
     else:
-        raise ValueError(f"{path}: parameters must be a .npy or .json file, or a run directory")
+        raise ParameterError(f"{path}: parameters must be a .npy or .json file, or a run directory")
     if p.dtype.kind not in "fiu":
-        raise ValueError(f"{path}: holds {p.dtype} values, not numbers")
+        raise ParameterError(f"{path}: holds {p.dtype} values, not numbers")
     if p.ndim != 1:
-        raise ValueError(f"{path}: holds an array of shape {p.shape}; parameters are one flat vector (shape (n,))")
+        raise ParameterError(f"{path}: holds an array of shape {p.shape}; parameters are one flat vector (shape (n,))")
     p = np.asarray(p, dtype=float)
     if n is not None and p.size != n:
-        raise ValueError(f"{path}: holds {p.size} parameters, the policy needs {n}")
+        raise ParameterError(f"{path}: holds {p.size} parameters, the policy needs {n}")
     if not np.all(np.isfinite(p)):
-        raise ValueError(f"{path}: parameters contain non-finite values")
+        raise ParameterError(f"{path}: parameters contain non-finite values")
     return p

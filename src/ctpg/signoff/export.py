@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from ctpg.errors import ExportError
 from ctpg.model.policies import PolicyError, spec_of
 from ctpg.signoff.margins import visited_inputs
 from ctpg.signoff.operating_points import check_axes as _check_axes
@@ -43,10 +44,6 @@ DEFAULT_POINTS = 9
 #: Random points (besides the mid-cell points) at which the interpolation error is measured.
 N_RANDOM = 2000
 SCHEMA = "ctpg-schedule/1"
-
-
-class ExportError(ValueError):
-    """A policy that cannot be written out, a bad grid, a problem without scheduling variables."""
 
 
 # ------------------------------------------------------------------ the policy as data
@@ -112,7 +109,7 @@ def _layer(spec, x):
         return z if spec["b"] is None else z + np.asarray(spec["b"], float)
     if kind == "constant":
         return np.broadcast_to(np.asarray(spec["values"], float), (x.shape[0], len(spec["values"]))).copy()
-    raise ValueError(f"unknown layer {kind!r}")
+    raise ExportError(f"unknown layer {kind!r}")
 
 
 def gains(inputs):
@@ -121,7 +118,7 @@ def gains(inputs):
     one = x.ndim == 1
     x = np.atleast_2d(x)
     if x.ndim != 2 or x.shape[1] != N_INPUTS:
-        raise ValueError(f"inputs must have shape (N, {N_INPUTS}) ({', '.join(INPUTS)}), got {np.shape(inputs)}")
+        raise ExportError(f"inputs must have shape (N, {N_INPUTS}) ({', '.join(INPUTS)}), got {np.shape(inputs)}")
     K = _layer(SPEC, x)
     return K[0] if one else K
 '''

@@ -44,7 +44,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ctpg.model._validation import require
+from ctpg.model.checks import require
 from ctpg.model.problem import Problem, ProblemError
 from ctpg.signoff.montecarlo import Replay, ValidationError, ValidationSettings, point_builder, roles
 from ctpg.solve.compiled import compiled

@@ -24,7 +24,7 @@ from typing import Any
 import control
 import numpy as np
 
-from ctpg.model._validation import invalid, require
+from ctpg.model.checks import invalid, require
 from ctpg.signoff.operating_points import OperatingPoints
 from ctpg.solve.linearise import AnalysisError, Gains, linearise_many
 from ctpg.solve.results import finite_or_none

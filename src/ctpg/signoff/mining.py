@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from ctpg.model._validation import require
+from ctpg.model.checks import require
 from ctpg.model.problem import Problem
 from ctpg.optimise.mining import AbstractMining
 from ctpg.signoff.falsify import falsify, sample_search

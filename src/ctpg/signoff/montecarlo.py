@@ -44,7 +44,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ctpg.model._validation import invalid, require, section_from_dict
+from ctpg.errors import ValidationError
+from ctpg.model.checks import invalid, require, section_from_dict
 from ctpg.model.problem import Problem
 from ctpg.model.scenarios import Scenarios
 from ctpg.signoff.simulation import save_times, scenario_signals
@@ -57,10 +58,6 @@ Array = jax.Array
 
 #: Response metrics of the tracked output, in this order (then ``peak_<signal>`` per declared peak).
 STEP_METRICS = ("overshoot_pct", "rise_time", "settling_time", "steady_state_error")
-
-
-class ValidationError(ValueError):
-    """A bad uncertainty model or validation request; the message names the offending entry."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ctpg.model._validation import require
+from ctpg.model.checks import require
 from ctpg.model.points import AnalysisError, OperatingPoints
 
 Array = jax.Array

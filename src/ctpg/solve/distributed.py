@@ -24,12 +24,8 @@ import dataclasses
 import os
 from typing import Any
 
-from ctpg.model._validation import require
-
-
-class DistributedError(ValueError):
-    """A bad multi-process launch: incomplete or malformed options, or a runtime that cannot start."""
-
+from ctpg.errors import DistributedError
+from ctpg.model.checks import require
 
 #: The command-line flags and the :class:`Launch` fields they set.
 FLAGS = {"coordinator": "--coordinator", "num_processes": "--num-processes", "process_id": "--process-id"}

@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ctpg.errors import ParameterError
 from ctpg.model.problem import Problem
 from ctpg.solve.forward import ScenarioResult
 from ctpg.solve.gradients import AbstractGradientMethod, Interpolating
@@ -44,10 +45,6 @@ class EnsembleResult(eqx.Module):
     @property
     def grad_norm(self) -> float:
         return float(np.linalg.norm(np.asarray(self.grad)))
-
-
-class ParameterError(ValueError):
-    """The parameter vector has the wrong shape or non-finite entries."""
 
 
 def check_parameters(problem: Problem, p: Any) -> Array:

@@ -41,7 +41,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ctpg.model._validation import require
+from ctpg.model.checks import require
 from ctpg.model.problem import Problem
 from ctpg.solve.costate import (
     backsolve_backward,

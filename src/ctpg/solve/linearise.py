@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ctpg.model._validation import invalid, require
+from ctpg.model.checks import invalid, require
 from ctpg.model.points import AnalysisError
 from ctpg.solve.compiled import compiled
 

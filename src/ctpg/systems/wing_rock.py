@@ -63,6 +63,8 @@ import jax.numpy as jnp
 import numpy as np
 import scipy.linalg as sla
 
+from ctpg.model.checks import ConfigError
+from ctpg.model.points import AnalysisError
 from ctpg.model.policies import MLP, Bounded, Constant
 from ctpg.model.problem import Cost, L2Regulariser, PlantParameters, Problem, SolverSettings, StateBounds
 from ctpg.model.scenarios import Scenarios
@@ -201,7 +203,7 @@ def make_policy(kind: str, seed: int = 0, hidden: int = 8, k_lb=K_LB, k_ub=K_UB,
     ``"baseline"``: ``Constant([lam0, 0])`` (with ``Gamma = 0`` no adaptation at all).
     Both bounded policies start at ``(lam0, gamma0)`` (the output bias or the constant)."""
     if kind not in POLICIES:
-        raise ValueError(f"problem.policy: unknown policy {kind!r}; known: {', '.join(POLICIES)}")
+        raise ConfigError(f"problem.policy: unknown policy {kind!r}; known: {', '.join(POLICIES)}")
     if kind == "baseline":
         return Constant([lam0, 0.0])
     lo, hi = np.asarray(k_lb, float), np.asarray(k_ub, float)
@@ -286,7 +288,7 @@ HOLD = tuple(f"theta_hat_{i}" for i in range(N_THETA))
 TRIM_RTOL, TRIM_ATOL, TRIM_MAX_STEPS = 1e-10, 1e-10, 32
 
 
-class WingRockTrimError(ValueError):
+class WingRockTrimError(AnalysisError):
     """A bad operating-point grid (an empty or non-increasing axis, an unknown axis name, a scale <= 0)."""
 
 

@@ -12,6 +12,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from ctpg.model.checks import ConfigError
 from ctpg.model.policies import MLP, Bounded, Constant, Normalised
 from ctpg.model.structures import AbstractStructure, AbstractTrimmable
 from ctpg.systems.missile.plant import (
@@ -158,7 +159,7 @@ CASES = ("base", "unscaled", "discrete")
 
 def _check_case(case: str) -> None:
     if case not in CASES:
-        raise ValueError(f"unknown missile case {case!r}; known: {', '.join(CASES)}")
+        raise ConfigError(f"unknown missile case {case!r}; known: {', '.join(CASES)}")
 
 
 def make_policy(

@@ -167,7 +167,7 @@ def from_config(
     """
     import jax.numpy as jnp
 
-    from ctpg.model._validation import ConfigError, reworded, section_from_dict
+    from ctpg.model.checks import ConfigError, reworded, section_from_dict
     from ctpg.model.policies import PolicyError
     from ctpg.model.problem import ProblemError
     from ctpg.model.scenarios import ScenarioError

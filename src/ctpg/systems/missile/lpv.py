@@ -119,7 +119,7 @@ class LPVSection:
 def make_problem(seed: int, pc: Any, sc: Any, cc: Any, lc: LPVSection) -> Problem:
     """The LPV missile problem from the config sections (:func:`ctpg.systems.missile.from_config`
     with ``structure = "lpv"``)."""
-    from ctpg.model._validation import ConfigError
+    from ctpg.model.checks import ConfigError
 
     if pc.kind != settings.POLICY_KINDS[0]:
         raise ConfigError(f"problem.policy.kind: the LPV autopilot's gains come from the network ({settings.POLICY_KINDS[0]!r}), "
@@ -156,6 +156,6 @@ def gain_table(problem: Problem, p: Any, points: np.ndarray | None = None) -> li
 
 
 def lpv_kwargs(lpv: Mapping[str, Any] | None) -> LPVSection:
-    from ctpg.model._validation import section_from_dict
+    from ctpg.model.checks import section_from_dict
 
     return section_from_dict(LPVSection, lpv, "problem.lpv")

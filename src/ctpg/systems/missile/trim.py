@@ -45,7 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ctpg.model._validation import require
+from ctpg.model.checks import require
 from ctpg.model.structures import AbstractTrimmable
 from ctpg.signoff.operating_points import OperatingPoints, check_axes, newton
 from ctpg.solve.compiled import compiled

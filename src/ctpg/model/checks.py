@@ -19,13 +19,11 @@ import typing
 from collections.abc import Mapping
 from typing import Any, TypeVar
 
+from ctpg.errors import ConfigError
+
 E = TypeVar("E", bound=ValueError)
 
 _MISSING = object()
-
-
-class ConfigError(ValueError):
-    """A configuration value is unknown, of the wrong type, or impossible."""
 
 
 def invalid(cls: type[E], owner: str, field: str, reason: str, value: Any = _MISSING) -> E:
@@ -53,16 +51,16 @@ def reworded(exc: BaseException, prefix: str, rename: dict[str, str] | None = No
     return f"{prefix}.{key}: {exc.reason}{exc.got}"  # type: ignore[attr-defined]
 
 
-def _keys(cls: type) -> list[str]:
+def field_names(cls: type) -> list[str]:
     return [f.name for f in dataclasses.fields(cls)]
 
 
-def _coerce(path: str, value: Any, hint: Any) -> Any:
+def coerce(path: str, value: Any, hint: Any) -> Any:
     """Check ``value`` against a field type (int, float, bool, str, list[...], X | None, dict)."""
     origin = typing.get_origin(hint)
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(hint) if a is not type(None)]
-        return None if value is None else _coerce(path, value, args[0])
+        return None if value is None else coerce(path, value, args[0])
     if origin is dict or hint is dict:
         if not isinstance(value, Mapping):
             raise ConfigError(f"{path}: expected a table, got {value!r}")
@@ -71,7 +69,7 @@ def _coerce(path: str, value: Any, hint: Any) -> Any:
         (item,) = typing.get_args(hint)
         if not isinstance(value, list):
             raise ConfigError(f"{path}: expected a list, got {type(value).__name__} {value!r}")
-        return [_coerce(f"{path}[{i}]", v, item) for i, v in enumerate(value)]
+        return [coerce(f"{path}[{i}]", v, item) for i, v in enumerate(value)]
     if hint is bool:
         if not isinstance(value, bool):
             raise ConfigError(f"{path}: expected true/false, got {value!r}")
@@ -95,7 +93,7 @@ def section_from_dict(cls: type, data: Any, path: str) -> Any:
     """Build the dataclass ``cls`` from the table ``data`` at config path ``path``.
 
     Unknown keys and wrong types are :class:`ConfigError`; an error the object raises
-    itself (:func:`ctpg.model._validation.invalid`) is re-worded with the key. Problem modules
+    itself (:func:`ctpg.model.checks.invalid`) is re-worded with the key. Problem modules
     use this for their own tables (e.g. the missile's ``[problem.policy]``).
     """
     if data is None:
@@ -103,12 +101,12 @@ def section_from_dict(cls: type, data: Any, path: str) -> Any:
     if not isinstance(data, Mapping):
         raise ConfigError(f"[{path}] must be a table")
     hints = typing.get_type_hints(cls)
-    keys = _keys(cls)
+    keys = field_names(cls)
     values = {}
     for key, value in data.items():
         if key not in keys:
             raise ConfigError(f"unknown config key {path}.{key}; known in [{path}]: {', '.join(sorted(keys))}")
-        values[key] = _coerce(f"{path}.{key}", value, hints[key])
+        values[key] = coerce(f"{path}.{key}", value, hints[key])
     try:
         return cls(**values)
     except ValueError as exc:
