@@ -45,10 +45,10 @@ problem = ctpg.Problem(
     valid=ctpg.StateBounds((-10.0, -100.0), (10.0, 100.0)),
 )
 
-result = ctpg.tune(
+result = ctpg.train(
     problem,
+    "runs/pendulum-pid-example",  # checkpoints, history, figures; resume=True continues
     method=ctpg.Interpolating(),  # the paper's Algorithm 1
     phases=(ctpg.Adam(learning_rate=0.01, iterations=100), ctpg.BFGS(iterations=100)),
-    run_dir="runs/pendulum-pid-example",  # checkpoints, history, figures; resume=True continues
 )
 print("initial J", result.history[0].J, "-> best J", result.J_best, "|", "; ".join(result.stop_reasons))

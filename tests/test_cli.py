@@ -248,3 +248,25 @@ def test_the_arguments_of_every_command_have_help(capsys, cmd, text):
     with pytest.raises(SystemExit):
         cli.main([cmd, "--help"])
     assert text in capsys.readouterr().out
+
+
+def test_every_refused_input_is_a_ctpg_error_and_a_bug_keeps_its_traceback(monkeypatch, tmp_path, capsys):
+    """The tool prints a :class:`ctpg.errors.CtpgError` as one line with exit status 2; any other exception
+    (here a ``ValueError`` from inside a job, as a bug would raise) is not mistaken for the user's and propagates."""
+    from ctpg import errors
+    from ctpg.cli import jobs
+
+    assert all(issubclass(getattr(errors, n), errors.CtpgError) for n in errors.__all__)
+    monkeypatch.setattr(jobs, "plot_run", lambda out: (_ for _ in ()).throw(errors.FigureError("no curves given")))
+    assert cli.main(["plot", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.strip() == "ctpg plot: error: no curves given"
+    monkeypatch.setattr(jobs, "plot_run", lambda out: (_ for _ in ()).throw(ValueError("an internal inconsistency")))
+    with pytest.raises(ValueError, match="an internal inconsistency"):
+        cli.main(["plot", str(tmp_path)])
+
+
+def test_the_parsers_method_names_are_the_configs():
+    from ctpg.cli import options
+    from ctpg.runs import config
+
+    assert options.METHOD_NAMES == config.METHOD_NAMES

@@ -13,8 +13,9 @@ import pytest
 
 from ctpg.cli import jobs as experiment
 from ctpg.cli import main as cli
+from ctpg.cli.options import launch as from_args
 from ctpg.runs import config as cfgmod
-from ctpg.solve.distributed import DistributedError, Launch, detected, from_args, initialize, parse_address
+from ctpg.solve.distributed import DistributedError, Launch, detected, initialize, parse_address
 
 # 3 scenarios (padded to 4 over two processes), a short horizon and a few iterations of each phase.
 SMALL = """

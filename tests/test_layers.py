@@ -6,6 +6,7 @@ model < solve < optimise < signoff < reporting < runs < cli; the systems use mod
 
 import ast
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -134,6 +135,7 @@ def test_the_layer_check_sees_upward_imports(tmp_path):
 
 LIGHT = """
 import sys, ctpg
+ctpg.Problem, ctpg.Ensemble, ctpg.Interpolating, ctpg.tune, ctpg.Adam, ctpg.BFGS, ctpg.Scenarios  # the model, solve, optimise names
 heavy = ("matplotlib", "tqdm", "ctpg.cli", "ctpg.reporting", "ctpg.runs", "ctpg.signoff", "control")
 print([m for m in sys.modules if m.split(".")[0] in heavy or any(m.startswith(h + ".") or m == h for h in heavy)])
 """
@@ -154,8 +156,100 @@ print(json.dumps({"loaded": [m for m in sys.modules if any(m == h or m.startswit
 
 
 def test_import_ctpg_is_light():
+    """Using the model, solve and optimise names loads no plotting, progress bar, file, sign-off or command-line module."""
     out = subprocess.run([sys.executable, "-c", LIGHT], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+SIDE_EFFECTS = """
+import json, os, signal, sys
+env, sigint, sigterm, before = dict(os.environ), signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM), set(sys.modules)
+import ctpg
+version = ctpg.__version__
+print(json.dumps({"env": {k: v for k, v in os.environ.items() if env.get(k) != v},
+                  "sigint": signal.getsignal(signal.SIGINT) is sigint, "sigterm": signal.getsignal(signal.SIGTERM) is sigterm,
+                  "loaded": sorted(m for m in set(sys.modules) - before if m.split(".")[0] in ("jax", "jaxlib", "numpy", "ctpg")
+                                   and m not in ("ctpg",)),
+                  "version": version}))
+"""
+
+
+def test_importing_ctpg_has_no_side_effects():
+    """``import ctpg`` sets no environment variable, installs no signal handler and imports nothing of its own or
+    of JAX; the version comes from the package metadata."""
+    from importlib import metadata
+
+    env = {k: v for k, v in os.environ.items() if k != "TF_CPP_MIN_LOG_LEVEL"}
+    out = subprocess.run([sys.executable, "-c", SIDE_EFFECTS], capture_output=True, text=True, check=True, env=env)
+    assert json.loads(out.stdout) == {"env": {}, "sigint": True, "sigterm": True, "loaded": [],
+                                      "version": metadata.version("ctpg")}
+
+
+def test_every_public_name_resolves_to_its_module():
+    import ctpg
+
+    missing = [n for n in ctpg.__all__ if getattr(ctpg, n, None) is None]
+    assert missing == [] and set(dir(ctpg)) == set(ctpg.__all__)
+    assert ctpg.Problem is __import__("ctpg.model.problem", fromlist=["Problem"]).Problem
+
+
+HELP = """
+import sys
+from ctpg.cli.main import main
+for argv in (["--help"], ["train", "--help"], ["simulate", "--help"], ["train"], ["simulate", "missile", "--gains", "x"]):
+    try:
+        main(argv)
+    except SystemExit as exc:
+        assert exc.code in (0, 2), exc.code
+print(sorted(m for m in sys.modules if m.split(".")[0] in ("jax", "jaxlib", "equinox", "diffrax", "matplotlib", "control")))
+"""
+
+
+def test_help_and_argument_errors_import_no_jax():
+    out = subprocess.run([sys.executable, "-c", HELP], capture_output=True, text=True, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "[]"
+    assert "usage: ctpg train" in out.stdout and "ctpg simulate: error: argument --gains" in out.stderr
+
+
+#: Standard-library modules one layer alone may use: the command line is parsed in cli/, figures are drawn in reporting/.
+ONLY_IN = {"argparse": "cli", "matplotlib": "reporting"}
+
+
+def _third_party(path: Path) -> list[tuple[int, str]]:
+    out = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name.split(".")[0]) for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            out.append((node.lineno, node.module.split(".")[0]))
+    return out
+
+
+def test_argparse_only_in_cli_and_matplotlib_only_in_reporting():
+    bad = [f"{f.relative_to(SRC)}:{line}: {mod}" for f in FILES for line, mod in _third_party(f)
+           if mod in ONLY_IN and _layer(_module(f)) != ONLY_IN[mod]]
+    assert bad == []
+
+
+def _private_imports(path: Path, root: Path = SRC) -> list[str]:
+    out = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("ctpg"):
+            out += [f"{path.relative_to(root)}:{node.lineno}: {a.name} from {node.module}" for a in node.names
+                    if a.name.startswith("_") and not a.name.startswith("__")]
+    return out
+
+
+def test_no_private_name_is_imported_from_another_module():
+    """A module's ``_private`` names stay inside it: what another module needs is public."""
+    assert [line for f in FILES for line in _private_imports(f)] == []
+
+
+def test_the_rules_see_a_private_import_and_matplotlib_outside_reporting(tmp_path):
+    f = tmp_path / "bad.py"
+    f.write_text("from ctpg.solve.ensemble import _hidden, public\nimport matplotlib.pyplot as plt\n")
+    assert [line.split(": ", 1)[1] for line in _private_imports(f, tmp_path)] == ["_hidden from ctpg.solve.ensemble"]
+    assert _third_party(f) == [(1, "ctpg"), (2, "matplotlib")]
 
 
 @pytest.mark.slow

@@ -37,24 +37,24 @@ def test_each_round_adds_the_worst_scenarios_the_search_found(problem, full):
     # round 1's scenarios are the falsification's two worst at the end of round 0, rebuilt exactly
     alone = ctpg.tune(problem, phases=PHASES)  # round 0 alone: the same iterates
     assert [r.J for r in alone.history] == [r.J for r in full.history[:7]]
-    found = falsify(problem, alone.p_final, ranges=MINING.bounds(problem), budget=6, seed=0, n_worst=2).worst
+    found = falsify(problem, alone.params_final, ranges=MINING.bounds(problem), budget=6, seed=0, n_worst=2).worst
     assert [row["values"] for row in st.mined[:2]] == [w["values"] for w in found]
     mined = with_mined(problem, st.mined)
     assert len(mined.scenarios) == len(problem.scenarios) + 4
     np.testing.assert_array_equal(mined.scenarios.x0[-1], st.mined[-1]["x0"])
     # round 1 starts where round 0 ended, on the ensemble with round 1's scenarios
     ev = ctpg.ensemble_evaluator(ctpg.Ensemble(with_mined(problem, st.mined[:2])))
-    assert ev(np.asarray(alone.p_final)).J == pytest.approx(full.history[7].J, rel=1e-12)
+    assert ev(np.asarray(alone.params_final)).J == pytest.approx(full.history[7].J, rel=1e-12)
 
 
 def test_a_run_stopped_inside_a_mining_round_resumes_with_the_same_rounds(problem, full, tmp_path):
     d = tmp_path / "run"
-    part = ctpg.tune(problem, phases=PHASES, mining=MINING, run_dir=d, checkpoint_every=1,
+    part = ctpg.train(problem, d, phases=PHASES, mining=MINING, checkpoint_every=1,
                      callback=lambda rec, s: s.iteration >= 11, **QUIET)
     assert not part.state.done and part.state.mining_round == 1
-    rest = ctpg.tune(problem, phases=PHASES, mining=MINING, run_dir=d, resume=True, **QUIET)
+    rest = ctpg.train(problem, d, phases=PHASES, mining=MINING, resume=True, **QUIET)
     assert [(r.J, r.evaluations) for r in rest.history] == [(r.J, r.evaluations) for r in full.history]
-    np.testing.assert_array_equal(rest.p_final, full.p_final)
+    np.testing.assert_array_equal(rest.params_final, full.params_final)
     table = list(csv.DictReader((d / "mined.csv").open()))
     assert [int(r["round"]) for r in table] == [1, 1, 2, 2]
     assert float(table[0]["theta0"]) == full.state.mined[0]["values"]["theta0"]
@@ -66,7 +66,7 @@ def test_a_run_stopped_inside_a_mining_round_resumes_with_the_same_rounds(proble
 def test_the_scenarios_added_are_spread_apart(problem, full):
     """With ``spread`` the rows are at least that fraction of each range apart (max over the names)."""
     mining = Mining(rounds=1, falsify_budget=12, add=3, spread=0.3)
-    found = mining.find(problem, np.asarray(full.p_final), 0)
+    found = mining.find(problem, np.asarray(full.params_final), 0)
     bounds = mining.bounds(problem)
     assert 1 <= len(found) <= 3
     for i, a in enumerate(found):

@@ -99,7 +99,7 @@ def test_bounds_vary_over_the_points():
 
 # ---------------------------------------------------------------- tuning with them
 def test_unconstrained_optimum(free):
-    assert gain(free.p_final) == pytest.approx(4.75, abs=0.01) and free.stop_reasons == ["bfgs: gradient tolerance"]
+    assert gain(free.params_final) == pytest.approx(4.75, abs=0.01) and free.stop_reasons == ["bfgs: gradient tolerance"]
 
 
 @functools.cache
@@ -114,12 +114,12 @@ def control_gain_bound(gm_db, pm_deg):
 def test_a_hard_gain_margin_stops_the_gain_at_the_bound_python_control_gives(start):
     k_max = control_gain_bound(8.0, 30.0)
     res = ctpg.tune(lag(start, (ctpg.Margins(8.0, 30.0, at=POINT),)), phases=PHASES)
-    assert gain(res.p_final) == pytest.approx(k_max, rel=1e-5)
+    assert gain(res.params_final) == pytest.approx(k_max, rel=1e-5)
     last = res.history[-1]
     assert last.extra["margins_violations"] == 0 and last.extra["margins_worst"] <= 1e-6 and last.extra["infeasible"] <= 1e-6
     assert res.J_final == pytest.approx(last.extra["cost"]) and res.state.multipliers.lam[0][0, 1] > 0  # the disk is active
     assert res.state.multipliers.lam[0][0, 0] == 0.0  # stability is not
-    assert gain(res.p_best) == pytest.approx(k_max, rel=1e-5)
+    assert gain(res.params_best) == pytest.approx(k_max, rel=1e-5)
 
 
 def test_an_infeasible_start_is_first_moved_inside_the_hard_requirements():
@@ -138,19 +138,19 @@ def test_an_infeasible_start_is_first_moved_inside_the_hard_requirements():
     assert info["evaluations"] >= info["iterations"] >= 1 and restore.evaluations == init.evaluations + 1
     off = ctpg.tune(lag(5.0, (req,)), phases=PHASES, constraints=AugmentedLagrangian(restore=False))
     assert "restore" not in [r.phase for r in off.history] and off.state.restoration is None
-    k_max = gain(off.p_final)
-    assert gain(res.p_final) == pytest.approx(k_max, rel=1e-6) and gain(res.p_best) == pytest.approx(k_max, rel=1e-6)
+    k_max = gain(off.params_final)
+    assert gain(res.params_final) == pytest.approx(k_max, rel=1e-6) and gain(res.params_best) == pytest.approx(k_max, rel=1e-6)
 
 
 def test_an_inactive_hard_requirement_leaves_the_optimum_where_it_was(free):
     res = ctpg.tune(lag(1.0, (ctpg.Margins(1.5, 10.0, at=POINT),)), phases=PHASES)  # k* = 4.75 meets 1.5 dB / 10 deg
-    np.testing.assert_array_equal(res.p_final, free.p_final)
+    np.testing.assert_array_equal(res.params_final, free.params_final)
     assert [r.J for r in res.history] == [r.J for r in free.history] and res.state.multipliers.round == 1
 
 
 def test_a_hard_pole_requirement_stops_the_gain_where_the_poles_reach_the_bound():
     res = ctpg.tune(lag(5.0, (ctpg.Poles(max_real=-0.3, at=POINT),)), phases=PHASES)  # -1 + k^(1/3)/2 <= -0.3
-    assert gain(res.p_final) == pytest.approx(1.4**3, rel=1e-5)
+    assert gain(res.params_final) == pytest.approx(1.4**3, rel=1e-5)
 
 
 def test_a_soft_requirement_is_a_weighted_penalty(free):
@@ -163,7 +163,7 @@ def test_a_soft_requirement_is_a_weighted_penalty(free):
     (v,) = evaluate_requirements(pr, pr.p0)
     assert merit.J == pytest.approx(ev(np.asarray(pr.p0)).J + 50.0 * np.sum(np.maximum(v.c, 0) ** 2), rel=1e-12)
     res = ctpg.tune(pr, phases=PHASES)
-    assert 1.85 < gain(res.p_final) < gain(free.p_final)  # a compromise, between the bound and k*
+    assert 1.85 < gain(res.params_final) < gain(free.params_final)  # a compromise, between the bound and k*
 
 
 # ---------------------------------------------------------------- config and command line
@@ -301,9 +301,9 @@ def test_a_run_with_hard_requirements_resumes_with_the_same_rounds(tmp_path):
     quiet = dict(progress=False, figures=False, log=lambda s: None)
     full = ctpg.tune(problem, phases=PHASES)
     d = tmp_path / "run"
-    part = ctpg.tune(problem, phases=PHASES, run_dir=d, checkpoint_every=1, callback=lambda rec, st: st.iteration >= 20, **quiet)
+    part = ctpg.train(problem, d, phases=PHASES, checkpoint_every=1, callback=lambda rec, st: st.iteration >= 20, **quiet)
     assert not part.state.done and 0 < part.state.multipliers.round < full.state.multipliers.round
-    rest = ctpg.tune(problem, phases=PHASES, run_dir=d, resume=True, **quiet)
+    rest = ctpg.train(problem, d, phases=PHASES, resume=True, **quiet)
     assert [(r.J, r.evaluations, r.extra) for r in rest.history] == [(r.J, r.evaluations, r.extra) for r in full.history]
-    np.testing.assert_array_equal(rest.p_final, full.p_final)
+    np.testing.assert_array_equal(rest.params_final, full.params_final)
     assert rest.state.multipliers.round == full.state.multipliers.round and rest.state.multipliers.mu == full.state.multipliers.mu

@@ -39,7 +39,7 @@ def full_run(lqr_eval):
 
 def test_two_phase_finds_the_lqr_gain(full_run):
     res, seen = full_run
-    np.testing.assert_allclose(res.p_best, W_STAR.ravel(), atol=1e-5)
+    np.testing.assert_allclose(res.params_best, W_STAR.ravel(), atol=1e-5)
     assert res.J_best == pytest.approx(np.trace(P_ARE) / 2, rel=1e-7)  # mean of x0^T P x0 over e1, e2
     assert res.stop_reasons[0] == "adam: iteration cap"
     assert res.stop_reasons[1] in ("bfgs: gradient tolerance", "bfgs: cost stagnation")
@@ -79,7 +79,7 @@ def test_first_bfgs_step_has_the_initial_step_norm(lqr_eval):
 def test_either_phase_can_be_skipped(lqr_eval):
     prob, ev = lqr_eval
     only_bfgs = minimise(ev, np.asarray(prob.p0), [BFGS(iterations=60, initial_step_norm=1e-2)])
-    np.testing.assert_allclose(only_bfgs.p_best, W_STAR.ravel(), atol=1e-5)
+    np.testing.assert_allclose(only_bfgs.params_best, W_STAR.ravel(), atol=1e-5)
     only_adam = minimise(ev, np.asarray(prob.p0), [Adam(iterations=5)])
     assert len(only_adam.history) == 6 and only_adam.J_best < only_adam.history[0].J
 
@@ -94,7 +94,7 @@ def test_interrupted_and_resumed_run_has_the_same_history(lqr_eval, full_run, st
     full, _ = full_run
     assert [r.J for r in rest.history] == [r.J for r in full.history]
     assert [r.phase for r in rest.history] == [r.phase for r in full.history]
-    np.testing.assert_array_equal(rest.p_final, full.p_final)
+    np.testing.assert_array_equal(rest.params_final, full.params_final)
 
 
 def test_ctrl_c_stops_cleanly_with_a_consistent_state(lqr_eval, full_run):
@@ -136,15 +136,15 @@ def test_adam_backtracks_steps_that_add_failures():
     assert [(r.n_failed, r.J, r.evals) for r in h[3:]] == [(1, 100.0, 1)] * 3
     assert res.state.p[0] > 1.0 and res.state.ev.n_failed == 1  # a failure is never silent
     # the best iterate stays iterate 1 (fewer failures rank before a lower J; J(p0) = 4.4525 is higher)
-    np.testing.assert_allclose(res.p_best, iterates[1], rtol=0, atol=0)
+    np.testing.assert_allclose(res.params_best, iterates[1], rtol=0, atol=0)
     assert (res.J_best, res.state.best_failed) == (first.J, 0)
 
 
 def test_bfgs_rejects_trial_points_with_failures():
     res = minimise(fenced_quadratic, np.array([0.0, 0.5]), [BFGS(iterations=30, initial_step_norm=0.5)])
     assert all(r.n_failed == 0 for r in res.history)
-    assert res.p_best[0] <= 1.0
-    assert res.p_best[0] == pytest.approx(1.0, abs=1e-6)  # it goes right up to the fence
+    assert res.params_best[0] <= 1.0
+    assert res.params_best[0] == pytest.approx(1.0, abs=1e-6)  # it goes right up to the fence
 
 
 def test_bad_phase_settings():
@@ -294,7 +294,7 @@ def test_minibatch_adam_is_seeded_resumable_and_means_over_the_batch(lqr_eval):
         part = minimise(ev, np.asarray(prob.p0), phases, callback=lambda rec, st, k=stop_at: st.iteration >= k)
         rest = minimise(ev, None, phases, state=pickle.loads(pickle.dumps(part.state)))
         assert [r.J for r in rest.history] == [r.J for r in a.history]
-        np.testing.assert_array_equal(rest.p_best, a.p_best)
+        np.testing.assert_array_equal(rest.params_best, a.params_best)
     with pytest.raises(ValueError, match="adam.batch: must be >= 0"):
         Adam(batch=-1)
 
@@ -352,8 +352,8 @@ def test_bfgs_rescale_sets_h0_from_the_first_step():
 
     def first_step(rescale):
         res = minimise(quad, x0, [BFGS(iterations=1, rescale=rescale)])
-        s = res.p_final - x0
-        y = quad(res.p_final).grad - quad(x0).grad
+        s = res.params_final - x0
+        y = quad(res.params_final).grad - quad(x0).grad
         return res.state, s, y
 
     def update(H, s, y):
@@ -368,7 +368,7 @@ def test_bfgs_rescale_sets_h0_from_the_first_step():
         assert st.capped[2]["rescaled"] is rescale
     runs = {r: minimise(quad, x0, [BFGS(iterations=200, gtol=1e-10, rescale=r)]) for r in (False, True)}
     for r in runs.values():
-        np.testing.assert_allclose(r.p_final, 0.0, atol=1e-9)
+        np.testing.assert_allclose(r.params_final, 0.0, atol=1e-9)
     assert runs[True].state.evaluations < runs[False].state.evaluations
 
 
@@ -387,7 +387,7 @@ def test_adam_clip_norm_keeps_one_outlying_gradient_out_of_the_second_moment():
     def run(outlier, clip):
         calls.clear()
         res = minimise(lambda p: quad(p, outlier), np.ones(2), [Adam(learning_rate=0.05, iterations=40, clip_norm=clip)])
-        return res.p_final, res.history
+        return res.params_final, res.history
 
     clean, h_clean = run(False, 0.0)
     clipped, h_clipped = run(True, float(np.sqrt(2.0)))

@@ -152,19 +152,19 @@ def tiny():
 @pytest.mark.slow
 def test_tune_in_python_with_resume(tmp_path, tiny):
     phases = (ctpg.Adam(iterations=3), ctpg.BFGS(iterations=2))
-    full = ctpg.tune(tiny, phases=phases, progress=False, log=lambda s: None)
+    full = ctpg.tune(tiny, phases=phases)
     assert len(full.history) == 6 and full.state.done and not full.interrupted
 
     d = tmp_path / "run"
-    part = ctpg.tune(tiny, phases=phases, run_dir=d, progress=False, figures=False, checkpoint_every=1,
+    part = ctpg.train(tiny, d, phases=phases, progress=False, figures=False, checkpoint_every=1,
                      callback=lambda rec, st: st.iteration >= 3, log=lambda s: None)
     assert len(part.history) == 3 and not part.state.done
     with pytest.raises(ctpg.RunError, match="already holds a run"):
-        ctpg.tune(tiny, phases=phases, run_dir=d, progress=False, log=lambda s: None)
-    rest = ctpg.tune(tiny, phases=phases, run_dir=d, resume=True, progress=False, figures=False, log=lambda s: None)
+        ctpg.train(tiny, d, phases=phases, progress=False, log=lambda s: None)
+    rest = ctpg.train(tiny, d, phases=phases, resume=True, progress=False, figures=False, log=lambda s: None)
     assert [r.J for r in rest.history] == [r.J for r in full.history]
     run = ctpg.load_run(d, problem=tiny)
-    np.testing.assert_array_equal(run.params_final, full.p_final)
+    np.testing.assert_array_equal(run.params_final, full.params_final)
     assert run.description["n_params"] == tiny.n_params and run.config is None
     assert ctpg.load_run(d).problem is None  # made from Python: no config to rebuild it from
     with pytest.raises(ctpg.RunError, match="problem is not known"):
@@ -173,22 +173,23 @@ def test_tune_in_python_with_resume(tmp_path, tiny):
 
 def test_tune_refuses_a_checkpoint_of_another_problem(tmp_path, tiny):
     d = tmp_path / "run"
-    ctpg.tune(tiny, phases=(ctpg.Adam(iterations=1),), run_dir=d, progress=False, figures=False, log=lambda s: None)
+    ctpg.train(tiny, d, phases=(ctpg.Adam(iterations=1),), progress=False, figures=False, log=lambda s: None)
     other = pendulum_problem(theta0=(0.0, 0.5), theta_ref=(0.3, 1.0), T=0.5, rtol=1e-3, atol=1e-6)
     with pytest.raises(ctpg.RunError, match="n_scenarios = 2 there, 4 here"):
-        ctpg.tune(other, phases=(ctpg.Adam(iterations=2),), run_dir=d, resume=True, progress=False, log=lambda s: None)
-    with pytest.raises(ctpg.RunError, match="resume=True needs the run_dir"):
-        ctpg.tune(tiny, resume=True, progress=False)
-    with pytest.raises(ValueError, match="checkpoint_every: must be in 1..50"):
-        ctpg.tune(tiny, checkpoint_every=0, progress=False)
+        ctpg.train(other, d, phases=(ctpg.Adam(iterations=2),), resume=True, progress=False, log=lambda s: None)
+    with pytest.raises(ctpg.RunError, match="no usable checkpoint|no checkpoint"):
+        ctpg.train(tiny, tmp_path / "empty", resume=True, progress=False, log=lambda s: None)
+    with pytest.raises(ctpg.errors.UsageError, match="checkpoint_every: must be in 1..50"):
+        ctpg.train(tiny, tmp_path / "never", checkpoint_every=0, progress=False)
+    assert not (tmp_path / "never").exists()  # refused before the folder is made
 
 
 def test_tune_with_a_target_records_evaluations_and_time_to_it(tmp_path, tiny):
     phases = (ctpg.Adam(iterations=3), ctpg.BFGS(iterations=2))
-    full = ctpg.tune(tiny, phases=phases, progress=False, log=lambda s: None)
+    full = ctpg.tune(tiny, phases=phases)
     target = full.history[2].J
     d = tmp_path / "target"
-    res = ctpg.tune(tiny, phases=phases, run_dir=d, progress=False, figures=False, log=lambda s: None, target_J=target)
+    res = ctpg.train(tiny, d, phases=phases, progress=False, figures=False, log=lambda s: None, target_J=target)
     summ = json.loads((d / "summary.json").read_text())
     hit = full.history[2]
     assert len(res.history) == 3 and summ["stop_reasons"] == ["adam: target J reached"] and summ["finished"]
@@ -233,11 +234,11 @@ def test_resume_refuses_a_problem_whose_cost_changed_where_nothing_else_shows_it
         return tiny.with_(cost=dataclasses.replace(tiny.cost, running=lambda *a: w * base(*a)))
 
     d, phases, quiet = tmp_path / "run", (ctpg.Adam(iterations=3),), dict(progress=False, figures=False, log=lambda s: None)
-    ctpg.tune(weighted(1.0), phases=phases, run_dir=d, checkpoint_every=1, callback=lambda rec, st: st.iteration >= 2, **quiet)
+    ctpg.train(weighted(1.0), d, phases=phases, checkpoint_every=1, callback=lambda rec, st: st.iteration >= 2, **quiet)
     with pytest.raises(ctpg.RunError, match=r"cost at the checkpointed parameters \(iteration 1\) is .* here, .* when recorded"):
-        ctpg.tune(weighted(2.0), phases=phases, run_dir=d, resume=True, **quiet)
+        ctpg.train(weighted(2.0), d, phases=phases, resume=True, **quiet)
     assert len(rundir.read_history(d / "history.csv")) == 2
-    res = ctpg.tune(weighted(1.0), phases=phases, run_dir=d, resume=True, **quiet)
+    res = ctpg.train(weighted(1.0), d, phases=phases, resume=True, **quiet)
     assert len(res.history) == 4 and res.state.done
 
 

@@ -51,7 +51,7 @@ def main() -> None:
         res = ctpg.tune(lag_problem(k0, reqs), phases=PHASES)
         h = res.history
         m = res.state.multipliers
-        rows.append({"run": label, "k": lag_gain(res.p_final), "known k": known.get(label), "cost J": res.J_final,
+        rows.append({"run": label, "k": lag_gain(res.params_final), "known k": known.get(label), "cost J": res.J_final,
                      "iterations": len(h) - 1, "evaluations": h[-1].evaluations, "rounds": m.round if m is not None else 0,
                      "violating points at the end": int(h[-1].extra.get("margins_violations", h[-1].extra.get("poles_violations", 0)))})
         histories[label] = h

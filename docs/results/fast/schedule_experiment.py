@@ -49,5 +49,5 @@ out = {"name": name, "seed": seed, "spec": spec, "hit": hit, "final_J": rows[-1]
        "stop": res.stop_reasons, "curve": [r for r in rows if r[0] % 10 == 0 or r is rows[-1]]}
 with open(f"{name}-s{seed}.json", "w") as fh:
     json.dump(out, fh)
-np.save(f"{name}-s{seed}-final.npy", res.p_final)
+np.save(f"{name}-s{seed}-final.npy", res.params_final)
 print(name, seed, "hit", hit, "final", rows[-1][2], "evaluations", rows[-1][4], res.stop_reasons)

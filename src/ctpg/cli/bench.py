@@ -48,9 +48,10 @@ from ctpg.model.problem import Problem
 from ctpg.reporting.files import atomic_write_text
 from ctpg.reporting.text import fmt
 from ctpg.runs import rundir
+from ctpg.signoff.strict_json import finite_or_none
 from ctpg.solve.ensemble import Ensemble, EnsembleResult, check_parameters
 from ctpg.solve.gradients import Direct, GradientMethod, Interpolating
-from ctpg.solve.results import STATUS_NAMES, finite_or_none
+from ctpg.solve.results import Status
 
 REFERENCE_RTOL = 1e-10
 REFERENCE_ATOL = 1e-12
@@ -103,7 +104,7 @@ def step_counts(res: EnsembleResult) -> dict[str, int]:
 
 def failures(res: EnsembleResult) -> dict[str, Any]:
     status = np.asarray(res.per_scenario.status)
-    by = {STATUS_NAMES.get(int(s), str(int(s))): int(np.sum(status == s)) for s in np.unique(status) if s != 0}
+    by = {Status(int(s)).message: int(np.sum(status == s)) for s in np.unique(status) if s != 0}
     return {"n_failed": int(np.sum(status != 0)), "failed_by_status": by}
 
 

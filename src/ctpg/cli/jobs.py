@@ -3,7 +3,7 @@
 Each job takes a validated :class:`ctpg.runs.config.ExperimentConfig` (or a run directory);
 the command-line tool (:mod:`ctpg.cli.main`) only parses arguments and calls them. The
 config layer (:func:`ctpg.runs.config.build`) turns a config into the library's objects;
-:func:`ctpg.runs.recorder.tune_in` does the training. Nothing here knows a particular plant: names
+:func:`ctpg.runs.recorder.train_in_dir` does the training. Nothing here knows a particular plant: names
 of signals and scenario labels come from the problem.
 """
 
@@ -34,11 +34,12 @@ from ctpg.reporting.analysis import write_analysis
 from ctpg.reporting.export import write_export
 from ctpg.reporting.files import atomic_write_bytes, atomic_write_text
 from ctpg.reporting.progress import bar as progress_bar
-from ctpg.reporting.validation import SamplesCsv, _slug, samples_csv_bytes, write_validation
+from ctpg.reporting.validation import SamplesCsv, samples_csv_bytes, slug, write_validation
 from ctpg.runs import config as cfgmod
 from ctpg.runs import rundir
 from ctpg.runs.config import ExperimentConfig
-from ctpg.runs.recorder import RunError, load_run, refuse_existing_run, tune_in
+from ctpg.runs.recorder import RunError, load_run, refuse_existing_run
+from ctpg.runs.recorder import train as train_in_dir
 from ctpg.signoff.export import DEFAULT_POINTS, ExportError, schedule_export
 from ctpg.signoff.margins import Case, analyse_cases
 from ctpg.signoff.montecarlo import (
@@ -51,10 +52,11 @@ from ctpg.signoff.montecarlo import (
     validate,
 )
 from ctpg.signoff.operating_points import operating_points
+from ctpg.signoff.strict_json import finite_or_none
 from ctpg.solve import distributed
 from ctpg.solve.ensemble import Ensemble
 from ctpg.solve.linearise import Gains
-from ctpg.solve.results import STATUS_NAMES, finite_or_none
+from ctpg.solve.results import Status
 
 
 def _log(s: str) -> None:
@@ -101,7 +103,7 @@ def train(
     """Train the config's policy (Algorithm 2) into the run directory ``out``.
 
     The factory's file is part of the run's fingerprint; a resume of a changed problem is refused
-    unless ``accept_changes`` (:func:`ctpg.runs.recorder.tune_in`).
+    unless ``accept_changes`` (:func:`ctpg.runs.recorder.train_in_dir`).
 
     ``resume`` continues from ``out/checkpoint.pkl`` with ``out/config.toml`` (``cfg`` is
     then ignored); ``resume_changes`` may raise or lower the phases' iteration caps
@@ -143,7 +145,7 @@ def train(
 
             init = cfg.training.init_params
             p0 = None if init is None else rundir.load_params(init, built.problem.n_params)
-            result = tune_in(built.problem, out, method=built.method, phases=built.phases, callback=stop, resume=resume, p0=p0,
+            result = train_in_dir(built.problem, out, method=built.method, phases=built.phases, callback=stop, resume=resume, p0=p0,
                              progress=progress, checkpoint_every=cfg.output.checkpoint_every, figures=figures, log=log,
                              target_J=cfg.training.target_J, sources=cfgmod.factory_files(cfg.experiment.problem),
                              accept_changes=accept_changes, constraints=built.constraints, mining=built.mining,
@@ -253,7 +255,7 @@ def evaluate(cfg: ExperimentConfig, *, params: str | None = None, init: str | No
                 **_labels(prob, j),
                 "cost": float(ps.cost[j]),
                 "failed": bool(status[j] != 0),
-                "status": STATUS_NAMES[int(status[j])],
+                "status": Status(int(status[j])).message,
                 "fwd_steps": int(ps.fwd_accepted[j] + ps.fwd_rejected[j]),
                 "bwd_steps": int(ps.bwd_accepted[j] + ps.bwd_rejected[j]),
                 **({"x0_error": finite_or_none(float(ps.x0_error[j]))} if built.method.name == "backsolve" else {}),
@@ -311,7 +313,7 @@ def simulate_job(cfg: ExperimentConfig, *, gains: tuple[float, ...] | None = Non
                 **_labels(prob, j),
                 "cost": finite_or_none(float(traj.cost[j])),
                 "failed": bool(traj.status[j] != 0),
-                "status": STATUS_NAMES[int(traj.status[j])],
+                "status": Status(int(traj.status[j])).message,
                 "status_code": int(traj.status[j]),
                 "t_end": finite_or_none(float(traj.t_end[j])),
                 "final_state": {n: finite_or_none(float(v)) for n, v in zip(names.x, traj.final_state[j])},
@@ -345,7 +347,7 @@ def write_trajectory_csv(path: Path, problem: Problem, traj: Any) -> None:
     lines = [",".join(head)]
     for j in range(traj.x.shape[0]):
         fixed = [str(j), *(repr(float(problem.scenarios.labels[k][j])) for k in labels),
-                 STATUS_NAMES[int(traj.status[j])].replace(" ", "_"), repr(float(traj.t_end[j]))]
+                 Status(int(traj.status[j])).message.replace(" ", "_"), repr(float(traj.t_end[j]))]
         for i, t in enumerate(traj.t):
             lines.append(",".join([*fixed, repr(float(t)), *(repr(float(data[g][j, i, k])) for _, g, k in cols)]))
     atomic_write_text(path, "\n".join(lines) + "\n")
@@ -615,7 +617,7 @@ def replayable(c: Controller, out_dir: Path) -> Controller:
     """``c``, with its parameters written to ``out_dir`` when it has no file a replay line can name."""
     if c.replay.has_policy_file:
         return c
-    path = out_dir / f"params_{_slug(c.label)}.npy"
+    path = out_dir / f"params_{slug(c.label)}.npy"
     buf = io.BytesIO()
     np.save(buf, np.asarray(c.p, float))
     atomic_write_bytes(path, buf.getvalue())

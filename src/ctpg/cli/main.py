@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import errno
 import json
-import math
 import os
 import re
 import sys
@@ -21,10 +20,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ctpg.cli import interrupts
-from ctpg.errors import UsageError
-
-os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+from ctpg.cli import interrupts, options
+from ctpg.errors import CtpgError, UsageError
 
 
 def _host_devices() -> None:
@@ -161,44 +158,6 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _numbers(text: str) -> tuple[float, ...]:
-    try:
-        vals = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--gains must be numbers separated by commas, e.g. 1.2,0.05,0.6; got {text!r}") from None
-    if not all(math.isfinite(v) for v in vals):
-        raise argparse.ArgumentTypeError(f"--gains must be finite numbers, got {text!r}")
-    return vals
-
-
-def _seed(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        v = -1
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}")
-    return v
-
-
-def _assignments(flag: str) -> Any:
-    def parse(text: str) -> dict[str, float]:
-        out: dict[str, float] = {}
-        for item in filter(None, text.split(",")):
-            name, eq, value = item.partition("=")
-            try:
-                if not (eq and name.strip()):
-                    raise ValueError
-                out[name.strip()] = float(value)
-            except ValueError:
-                raise argparse.ArgumentTypeError(f"{flag} takes name=value pairs separated by commas, got {text!r}") from None
-        if not out:
-            raise argparse.ArgumentTypeError(f"{flag} takes name=value pairs separated by commas, got {text!r}")
-        return out
-
-    return parse
-
-
 def cmd_simulate(args: argparse.Namespace) -> int:
     from ctpg.cli import jobs as experiment
 
@@ -213,18 +172,6 @@ def cmd_simulate(args: argparse.Namespace) -> int:
             final = " ".join(f"{k}={v:.6g}" if v is not None else f"{k}=null" for k, v in s["final_state"].items())
             print(f"{point}: cost={s['cost']} status={s['status']} t_end={s['t_end']} final {final}")
     return 0
-
-
-def _source_options(p: argparse.ArgumentParser, config_help: str) -> None:
-    """The controller a sign-off command checks (``validate``, ``falsify``): a run directory or a
-    problem with its case, config and policy (``jobs.source_controller``)."""
-    p.add_argument("source", metavar="RUN_DIR|PROBLEM", help="a run directory, or a problem (with --gains/--params; "
-                   "neither: its initial, untrained policy)")
-    p.add_argument("--case", help="a built-in problem's preset (PROBLEM only)")
-    p.add_argument("--config", metavar="FILE", help=config_help)
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--gains", type=_numbers, metavar="K1,K2,...", help="constant gains (PROBLEM only)")
-    g.add_argument("--params", metavar="FILE", help=".npy/.json parameters or a run directory (PROBLEM only)")
 
 
 def cmd_falsify(args: argparse.Namespace) -> int:
@@ -327,14 +274,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 def _builtin_help(what: str) -> str:
     """``"missile: base, unscaled, ...; wing_rock: ..."``: the built-in problems' cases or
-    schedules (``what``), from :data:`ctpg.runs.config.BUILTIN`, the first of each the default."""
-    from ctpg.runs.config import BUILTIN
+    schedules (``what``), from :data:`ctpg.runs.registry.BUILTIN` (no JAX: the TOML files), the first of each the default."""
+    from ctpg.runs.registry import BUILTIN
 
     return "; ".join(f"{name}: {', '.join(getattr(b, what))}" for name, b in BUILTIN.items() if getattr(b, what))
 
 
 def _common(p: argparse.ArgumentParser, method: bool = True) -> None:
-    from ctpg.runs.config import BUILTIN, METHOD_NAMES
+    from ctpg.runs.registry import BUILTIN
 
     p.add_argument("problem", metavar="PROBLEM",
                    help=f"the problem: a built-in name ({', '.join(BUILTIN)}), package.module:NAME, or "
@@ -342,16 +289,14 @@ def _common(p: argparse.ArgumentParser, method: bool = True) -> None:
                    "table as keyword arguments and returning a ctpg.Problem)")
     p.add_argument("--case", help=f"a built-in problem's preset ({_builtin_help('cases')}; default: the first)")
     p.add_argument("--config", metavar="FILE", help="TOML file merged over the problem's (case's) config")
-    p.add_argument("--seed", type=_seed, help="policy initialisation seed (default: config, 0)")
+    p.add_argument("--seed", type=options.seed, help="policy initialisation seed (default: config, 0)")
     p.add_argument("--dtype", choices=["float64", "float32"], help="floating-point precision (default: float64)")
     if method:
-        p.add_argument("--method", choices=list(METHOD_NAMES), help="gradient method (default: config; interpolating)")
+        p.add_argument("--method", choices=list(options.METHOD_NAMES), help="gradient method (default: config; interpolating)")
 
 
 def parser() -> argparse.ArgumentParser:
-    from ctpg.runs.config import BUILTIN
-    from ctpg.runs.registry import DEFAULT
-    from ctpg.solve import distributed
+    from ctpg.runs.registry import BUILTIN, DEFAULT
 
     ap = argparse.ArgumentParser(
         prog="ctpg", description="Structured controller tuning with continuous-time policy gradients (Cho & Shin 2022)."
@@ -373,7 +318,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--stop-after", type=int, metavar="N", help="stop cleanly after N iterations (continue later with --resume)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-figures", action="store_true", help="skip the figures at the end (draw them later with ctpg plot RUN_DIR)")
-    distributed.add_options(p)
+    options.add_distributed(p)
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="cost and gradient at one parameter vector")
@@ -381,23 +326,25 @@ def parser() -> argparse.ArgumentParser:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--params", metavar="FILE", help=".npy/.json parameters or a run directory (its best parameters)")
     g.add_argument("--init", choices=["policy", "glorot", "zeros"],
-                   help="initial parameters instead: the policy's own (default; glorot for the missile) or all zeros")
+                   help="initial parameters instead: the policy's own (default) or all zeros")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--grad", action="store_true", help="with --json: include the gradient vector")
     p.add_argument("--repeats", type=int, default=1, metavar="N", help="time N evaluations, report the median (default 1)")
-    distributed.add_options(p)
+    options.add_distributed(p)
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("simulate", help="closed-loop simulation with constant gains or a trained policy")
     _common(p, method=False)
     g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--gains", type=_numbers, metavar="K1,K2,...", help="constant gains, one per gain of the structure "
-                   "(missile: K_A,K_I,K_R); a value starting with '-' is fine (--gains -1,0,0)")
+    g.add_argument("--gains", type=options.numbers, metavar="K1,K2,...", help="constant gains, one per gain of the structure "
+                   "in the structure's order (a wrong count is refused with the gains' names); a value starting with '-' is fine "
+                   "(--gains -1,0,0)")
     g.add_argument("--params", metavar="FILE", help=".npy/.json parameters or a run directory")
-    p.add_argument("--scenario", type=_assignments("--scenario"), metavar="NAME=VALUE,...",
-                   help="only the scenarios with these labels (missile: h0, V0, az_cmd); all labels: a point off the grid too")
-    p.add_argument("--plant-params", type=_assignments("--plant-params"), metavar="NAME=VALUE,...",
-                   help="plant parameters in every scenario (missile: ca_scale, cn_scale, cm_scale, wa_scale, za_scale; others nominal)")
+    p.add_argument("--scenario", type=options.assignments("--scenario"), metavar="NAME=VALUE,...",
+                   help="only the scenarios with these labels (an unknown label is refused with the problem's labels); "
+                   "all labels: a point off the grid too")
+    p.add_argument("--plant-params", type=options.assignments("--plant-params"), metavar="NAME=VALUE,...",
+                   help="plant parameters in every scenario (an unknown name is refused with the plant's names; others nominal)")
     p.add_argument("--csv", metavar="FILE", help="write the time histories as CSV")
     p.add_argument("--plot", metavar="FILE", help="write a PNG (a folder of figures for several scenarios)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -405,8 +352,8 @@ def parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("validate", help="Monte-Carlo validation off the training grid and under model uncertainty")
     p.add_argument("--samples", type=int, required=True, metavar="N", help="number of sampled scenarios")
-    p.add_argument("--seed", type=_seed, default=0, help="sampling seed (same seed, same scenarios; default 0)")
-    _source_options(p, "TOML: a [validation] table (ranges, peaks, ...) and, for a PROBLEM, the problem's config as "
+    p.add_argument("--seed", type=options.seed, default=0, help="sampling seed (same seed, same scenarios; default 0)")
+    options.source_options(p, "TOML: a [validation] table (ranges, peaks, ...) and, for a PROBLEM, the problem's config as "
                     "other commands take it")
     p.add_argument("--compare", nargs="+", metavar="[LABEL=]RUN_DIR", help="more controllers on the same samples: run "
                    "directories, or CONFIG.toml,PARAMS pairs "
@@ -419,14 +366,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--no-samples-csv", action="store_true",
                    help="leave out samples.csv (one row per scenario); for samples beyond what the disk holds")
-    distributed.add_options(p)
+    options.add_distributed(p)
     p.set_defaults(func=cmd_validate)
 
     p = sub.add_parser("falsify", help="search the uncertainty model for failing and worst scenarios with the adjoint's "
                        "gradient, beside Monte-Carlo sampling at the same budget")
     p.add_argument("--budget", type=int, required=True, metavar="N", help="single-scenario evaluations per search (never exceeded)")
-    p.add_argument("--seed", type=_seed, default=0, help="seed of the initial samples (default 0)")
-    _source_options(p, "TOML: a [validation] table (its ranges are the search space) and, for a PROBLEM, the problem's "
+    p.add_argument("--seed", type=options.seed, default=0, help="seed of the initial samples (default 0)")
+    options.source_options(p, "TOML: a [validation] table (its ranges are the search space) and, for a PROBLEM, the problem's "
                     "config as other commands take it")
     p.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/falsification or ./falsification)")
     p.add_argument("--no-baseline", action="store_true", help="skip the Monte-Carlo search at the same budget")
@@ -438,7 +385,7 @@ def parser() -> argparse.ArgumentParser:
     p = sub.add_parser("reproduce", help="train every case of a built-in problem (the paper's three) and write table.md")
     p.add_argument("problem", nargs="?", default=DEFAULT, metavar="PROBLEM", help=f"a built-in problem (default: {DEFAULT})")
     p.add_argument("--out", metavar="DIR", help="output folder (default runs/reproduce-PROBLEM)")
-    p.add_argument("--cases", nargs="+", help="the cases to run (default: the paper's three for the missile; all for others)")
+    p.add_argument("--cases", nargs="+", help="the cases to run (default: its reproduced cases; the missile's: the paper's three)")
     p.add_argument("--config", metavar="FILE", help="TOML file merged over every case's config (e.g. a smaller grid)")
     p.add_argument("--adam-iters", type=int, metavar="N", help="override Adam iterations (default: paper, 1000)")
     p.add_argument("--bfgs-iters", type=int, metavar="N", help="override BFGS iterations (default: paper, 1000)")
@@ -455,7 +402,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the points and the worst cases as one JSON object")
     p.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/analysis)")
     p.add_argument("--grid", metavar="FILE", help="JSON or TOML file replacing axes of the problem's operating-point grid "
-                   "(missile: h, mach, alpha_deg; wing_rock: phi_ref_deg, scale, t_over_T)")
+                   "(an unknown axis is refused with the problem's axes)")
     p.add_argument("--compare", nargs="+", metavar="[LABEL=]RUN_DIR",
                    help="other runs of the problem to analyse beside it (the constant case), named LABEL or by their config's case")
     p.add_argument("--gains", choices=("frozen", "scheduled"), default="frozen",
@@ -531,32 +478,32 @@ def _one_line(text: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from ctpg.model.policies import PolicyError
-    from ctpg.model.problem import ProblemError
-    from ctpg.runs.config import ConfigError
-    from ctpg.runs.recorder import RunError
-    from ctpg.runs.rundir import RunLockedError
-    from ctpg.signoff.montecarlo import ValidationError
-    from ctpg.solve import distributed
-    from ctpg.solve.ensemble import ParameterError
-    from ctpg.solve.linearise import AnalysisError
+    """Run one command; its exit status (0 done, 2 refused input, 130 interrupted, 1 a lost process).
 
-    interrupts.install()  # first: an interrupt at any moment stops the command
+    A :class:`ctpg.errors.CtpgError` (bad input, a refused request) or a file fault prints one
+    line naming the key, value or file and returns 2. Any other exception is a bug in ctpg and
+    keeps its traceback.
+    """
+    interrupts.install()  # first, before JAX is imported: an interrupt at any moment stops the command
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")  # XLA's C++ logging is noisy on CPU (e.g. "algebraic simplifier")
     args = parser().parse_args(_joined_values(sys.argv[1:] if argv is None else argv))
     args.argv = list(sys.argv[1:] if argv is None else argv)
     _host_devices()
     who = args.command
     try:
-        if hasattr(args, "coordinator") and distributed.initialize(distributed.from_args(args)):  # before any JAX computation
-            distributed.route_output()
-            who = f"{args.command} (process {distributed.process_index()} of {distributed.process_count()})"
+        launch = options.launch(args) if hasattr(args, "coordinator") else None
+        if launch is not None or (hasattr(args, "coordinator") and _cluster_task()):
+            from ctpg.solve import distributed
+
+            if distributed.initialize(launch):  # before any JAX computation
+                distributed.route_output()
+                who = f"{args.command} (process {distributed.process_index()} of {distributed.process_count()})"
         rc = int(args.func(args) or 0)
         if interrupts.pending() and rc == 0:  # the interrupt came as the command finished, and was swallowed
             print(f"ctpg {who}: interrupted (after its work was done and saved)", file=sys.stderr)
             return EXIT_INTERRUPTED
         return rc
-    except (AnalysisError, ConfigError, ParameterError, PolicyError, ProblemError, RunError, RunLockedError, ValidationError,
-            ValueError) as exc:
+    except CtpgError as exc:
         print(f"ctpg {who}: error: {_one_line(str(exc))}", file=sys.stderr)
         return 2
     except OSError as exc:  # a file fault: the path and the cause, no traceback
@@ -566,13 +513,27 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ctpg {who}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     except Exception as exc:
-        lost = distributed.failure(exc)
+        lost = _lost_process(exc)
         if lost is None:
             raise
         print(f"ctpg {who}: error: {lost}", file=sys.stderr)
         return EXIT_LOST_PROCESS
     finally:
         interrupts.clear()  # dealt with: a later command in this process (a test's, say) starts afresh
+
+
+def _cluster_task() -> bool:
+    """Whether this process is one of several tasks of ``srun`` / ``mpirun`` (then the runtime starts by itself)."""
+    from ctpg.solve.distributed import detected
+
+    return detected() is not None
+
+
+def _lost_process(exc: Exception) -> str | None:
+    """The message for an exception that says a peer of a multi-process run was lost; None for any other."""
+    if "ctpg.solve.distributed" not in sys.modules:  # no multi-process runtime was started
+        return None
+    return sys.modules["ctpg.solve.distributed"].failure(exc)
 
 
 if __name__ == "__main__":

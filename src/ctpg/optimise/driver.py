@@ -169,14 +169,21 @@ def minimise(
         # the evaluations of the iteration in flight are not committed: a resume makes them again
         state.evaluations = state.history[-1].evaluations if state.history else 0
     best_p = state.best_p if state.best_p is not None else state.p
+    if interrupted:
+        result = StopReason.INTERRUPTED
+    elif not state.done:
+        result = StopReason.STOPPED_BY_CALLBACK
+    else:
+        result = state.stops[-1][1] if state.stops else StopReason.ITERATION_CAP
     return TrainResult(
-        p_final=state.p,
-        p_best=best_p,
+        params_final=state.p,
+        params_best=best_p,
         J_final=float(state.ev.extra.get("cost", state.ev.J)) if state.ev is not None else float("nan"),
         J_best=state.best_J,
         history=list(state.history),
         stops=list(state.stops),
-        interrupted=interrupted,
+        result=result,
         state=state,
-        new_iterations=state.iteration - start_iteration,
+        stats={"iterations": state.iteration, "new_iterations": state.iteration - start_iteration,
+               "evaluations": state.evaluations, "wall_s": state.elapsed_s},
     )

@@ -13,7 +13,8 @@ import numpy as np
 
 
 class StopReason(enum.Enum):
-    """Why a phase (or the run) stopped; the value is the text written to ``summary.json``."""
+    """Why a phase (or the run) stopped, with its message (the value, written to ``summary.json``),
+    as diffrax's ``RESULTS`` carries its messages."""
 
     ITERATION_CAP = "iteration cap"
     GRADIENT_TOLERANCE = "gradient tolerance"
@@ -23,6 +24,13 @@ class StopReason(enum.Enum):
     STOPPED_BY_CALLBACK = "stopped by callback"
     #: every scenario failed at the starting point: there is no gradient to follow
     ALL_FAILED = "all scenarios failed at the initial point"
+    #: Ctrl-C (or SIGTERM) stopped the run at its last committed iterate (a run's result, never a phase's stop)
+    INTERRUPTED = "interrupted"
+
+    @property
+    def message(self) -> str:
+        """The reason in words, as ``summary.json`` and the progress line write it."""
+        return self.value
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,24 +118,46 @@ class TrainState:
     restoration: dict[str, Any] | None = None
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class TrainResult:
-    """The end of a run: final and best iterate, the history, why each phase stopped."""
+    """The end of a run, after optimistix's ``Solution``: the parameters reached, why the run ended
+    (:attr:`result`), its statistics (:attr:`stats`) and the state to continue it from.
 
-    p_final: np.ndarray
-    p_best: np.ndarray
+    Attributes:
+        params_best: the best iterate (fewest failed scenarios, then met requirements, then the
+            lowest cost).
+        params_final: the last committed iterate.
+        J_best, J_final: their costs, without penalty terms.
+        result: why the run ended: the last phase's :class:`StopReason`, or
+            ``StopReason.INTERRUPTED`` after Ctrl-C (``StopReason.STOPPED_BY_CALLBACK`` when a
+            callback stopped it).
+        history: one :class:`Record` per committed iterate, the initial point first.
+        stops: ``(phase name, reason)`` of every phase that ended.
+        stats: ``iterations`` (committed, in all), ``new_iterations`` (by this call; 0: a resumed
+            run with nothing left to do), ``evaluations`` (cost-and-gradient evaluations, line-search
+            trials included), ``wall_s`` (optimiser time, compilation excluded).
+        state: the :class:`TrainState` to continue from (``minimise(..., state=result.state)``).
+    """
+
+    params_final: np.ndarray
+    params_best: np.ndarray
     J_final: float
     J_best: float
     history: list[Record]
     stops: list[tuple[str, StopReason]]
-    interrupted: bool
+    result: StopReason
     state: TrainState
-    #: iterations committed by this call (0: a resumed run that had nothing left to do)
-    new_iterations: int = 0
+    stats: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    @property
+    def interrupted(self) -> bool:
+        """Whether Ctrl-C stopped the run (``result is StopReason.INTERRUPTED``)."""
+        return self.result is StopReason.INTERRUPTED
 
     @property
     def ran(self) -> bool:
-        return self.new_iterations > 0
+        """Whether this call committed any iterate."""
+        return self.stats.get("new_iterations", 0) > 0
 
     @property
     def stop_reasons(self) -> list[str]:

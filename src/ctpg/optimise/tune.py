@@ -133,7 +133,7 @@ def tune(
                 ensemble = Ensemble(trained, method)
                 compile_s += ensemble.compile()
             except KeyboardInterrupt:  # between rounds: the finished round is the result; a resume mines again
-                result = dataclasses.replace(result, interrupted=True)
+                result = dataclasses.replace(result, result=StopReason.INTERRUPTED)
                 break
             state = TrainState(p=np.array(st.p, float), phase_names=st.phase_names, iteration=st.iteration,
                                history=st.history, evaluations=st.evaluations, elapsed_s=st.elapsed_s, stops=st.stops,

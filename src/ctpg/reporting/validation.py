@@ -18,7 +18,7 @@ from ctpg.reporting.files import atomic_write_text
 from ctpg.reporting.text import fmt as _fmt
 from ctpg.signoff.montecarlo import Controller, ControllerSummary, Results, Validation, ValidationSettings, scenarios_at
 from ctpg.signoff.simulation import simulate as simulate_histories
-from ctpg.solve.results import STATUS_NAMES
+from ctpg.solve.results import Status
 
 #: Resolution of the validation figures (thousands of scatter points: kept small for committing).
 FIGURE_DPI = 90
@@ -58,7 +58,7 @@ def _rows(start: int, scen: Scenarios, results: Sequence[Results]) -> list[str]:
     for j in range(len(scen)):
         row = [str(start + j), *(repr(float(v[j])) for v in scen.labels.values())]
         for r in results:
-            row += [repr(float(r.cost[j])), STATUS_NAMES[int(r.status[j])].replace(" ", "_"),
+            row += [repr(float(r.cost[j])), Status(int(r.status[j])).message.replace(" ", "_"),
                     *(repr(float(v[j])) for v in r.metrics.values())]
         lines.append(",".join(row))
     return lines
@@ -205,18 +205,19 @@ def figures(out: Path, scen: Scenarios, results: Sequence[Results], settings: Va
             ax.legend(fontsize=8, loc="upper right")
             f.colorbar(sc, ax=ax, label="log10 cost")
         f.suptitle(f"Cost over the envelope: {r.label}")
-        paths.append(fig.save(f, out / f"envelope_{_slug(r.label)}.png", dpi=FIGURE_DPI))
+        paths.append(fig.save(f, out / f"envelope_{slug(r.label)}.png", dpi=FIGURE_DPI))
 
     for ctrl, idx in worst:
         if len(idx) == 0:
             continue
         prob = ctrl.problem.with_(scenarios=scenarios_at(ctrl.problem, {k: v[idx] for k, v in scen.labels.items()}))
         traj = simulate_histories(prob, ctrl.p)
-        paths += fig.time_histories(traj, prob.names, prob.scenarios.labels, out, prefix=f"worst_{_slug(ctrl.label)}_", dpi=FIGURE_DPI)
+        paths += fig.time_histories(traj, prob.names, prob.scenarios.labels, out, prefix=f"worst_{slug(ctrl.label)}_", dpi=FIGURE_DPI)
     return paths
 
 
-def _slug(s: str) -> str:
+def slug(s: str) -> str:
+    """``s`` as a safe file-name part (letters, digits, - and _), e.g. a controller label in a figure name."""
     return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in s) or "controller"
 
 

@@ -4,7 +4,7 @@
 :func:`ctpg.optimise.tune.tune` is given to record a run: a description of the problem
 (``problem.json``), versions and git revision (``meta.json``), checkpoints (atomic, every
 ``checkpoint_every`` iterations and at the end), the history, the parameters, a summary and
-figures. :func:`tune_in` is ``ctpg.tune`` with a run directory: it locks the folder, refuses to
+figures. :func:`train` is ``ctpg.tune`` with a run directory: it locks the folder, refuses to
 overwrite a run, loads the checkpoint of a run to continue (with the same history as an
 uninterrupted one) and runs the pure tuning with the recorder.
 
@@ -31,17 +31,17 @@ from ctpg.errors import ResumeMismatch, RunError, UsageError
 from ctpg.model.policies import flat_layout
 from ctpg.model.problem import Problem
 from ctpg.model.signals import describe
-from ctpg.optimise.phases import AbstractPhase
+from ctpg.optimise.phases import BFGS, AbstractPhase, Adam
 from ctpg.optimise.records import Record, TrainResult, TrainState, stop_texts
 from ctpg.optimise.tune import AbstractObserver, tune
 from ctpg.reporting.files import atomic_write_text, write_json
 from ctpg.reporting.progress import ConsoleProgress
 from ctpg.runs import rundir
 from ctpg.runs.sources import is_user_file
+from ctpg.signoff.strict_json import finite_or_none
 from ctpg.solve import distributed
 from ctpg.solve.ensemble import Ensemble
 from ctpg.solve.gradients import AbstractGradientMethod, Interpolating
-from ctpg.solve.results import finite_or_none
 
 PROBLEM_FILE = "problem.json"
 
@@ -295,7 +295,7 @@ class RunRecorder(AbstractObserver):
     """Writes a run directory as the run goes (see the module docstring).
 
     Arguments:
-        out: the run directory (created by :func:`tune_in`).
+        out: the run directory (created by :func:`train`).
         resume: the run continues the checkpoint in ``out``.
         checkpoint_every: iterations between checkpoints (1 to 50); one is also written at the end.
         figures: draw the run's figures into ``out/figures`` at the end.
@@ -307,8 +307,7 @@ class RunRecorder(AbstractObserver):
     def __init__(self, out: Path, *, resume: bool, checkpoint_every: int, figures: bool, summary_extra: dict[str, Any] | None,
                  target_J: float | None, log: Callable[[str], None], sources: Sequence[str | Path] = (),
                  accept_changes: bool = False):
-        if not 1 <= int(checkpoint_every) <= 50:
-            raise UsageError(f"checkpoint_every: must be in 1..50, got {checkpoint_every}")
+        _check_every(checkpoint_every)
         self.out, self.resume, self.checkpoint_every, self.figures = Path(out), resume, checkpoint_every, figures
         self.summary_extra, self.target_J, self.log = summary_extra, target_J, log
         self.sources, self.accept_changes = tuple(sources), accept_changes
@@ -403,7 +402,7 @@ class RunRecorder(AbstractObserver):
     def end(self, result: TrainResult, compile_s: float) -> None:
         out, problem = self.out, self.problem
         rundir.save_checkpoint(out, result.state)
-        rundir.save_params(out, result.p_final, result.p_best, [list(x) for x in flat_layout(problem.policy)])
+        rundir.save_params(out, result.params_final, result.params_best, [list(x) for x in flat_layout(problem.policy)])
         atomic_write_text(out / "history.csv", rundir.history_csv(result.history))
         if getattr(result.state, "mined", None):
             atomic_write_text(out / "mined.csv", mined_csv(result.state.mined))
@@ -414,7 +413,7 @@ class RunRecorder(AbstractObserver):
             from ctpg.reporting import figures as fig  # matplotlib only when figures are drawn
 
             try:
-                fig.run_figures(problem, result.p_best, result.history, out / "figures")
+                fig.run_figures(problem, result.params_best, result.history, out / "figures")
             except KeyboardInterrupt:  # the run itself is complete and saved
                 self.log(f"figures interrupted; draw them with: ctpg plot {out}")
 
@@ -422,12 +421,17 @@ class RunRecorder(AbstractObserver):
         pass
 
 
-def tune_in(
+def _check_every(checkpoint_every: int) -> None:
+    if not 1 <= int(checkpoint_every) <= 50:
+        raise UsageError(f"checkpoint_every: must be in 1..50, got {checkpoint_every}")
+
+
+def train(
     problem: Problem,
     run_dir: str | Path,
     *,
     method: AbstractGradientMethod | None = None,
-    phases: Sequence[AbstractPhase],
+    phases: Sequence[AbstractPhase] = (Adam(), BFGS()),
     callback: Callable[[Record, TrainState], bool | None] | None = None,
     resume: bool = False,
     progress: bool = True,
@@ -442,7 +446,14 @@ def tune_in(
     constraints: Any = None,
     mining: Any = None,
 ) -> TrainResult:
-    """``ctpg.tune`` with a run directory (the arguments are :func:`ctpg.tune`'s).
+    """:func:`ctpg.tune` (paper, Algorithm 2) recorded in the run directory ``run_dir``: ``ctpg.train``.
+
+    :func:`ctpg.tune` itself does no I/O, as ``diffrax.diffeqsolve`` and ``optimistix.minimise``
+    do none; this is the run-directory convenience in its own layer. It hands ``tune`` two
+    observers, a :class:`RunRecorder` (``config``-free files: ``problem.json``, ``meta.json``,
+    checkpoints every ``checkpoint_every`` iterations and at the end, ``history.csv``,
+    ``summary.json``, parameters, figures) and a :class:`ctpg.reporting.progress.ConsoleProgress`,
+    and holds the folder's lock while the run goes.
 
     A resume is checked against the run's fingerprint (``problem.json``, :func:`describe_problem`:
     the problem's description, the plant's and structure's fields, the hashes of the user's source
@@ -455,13 +466,32 @@ def tune_in(
     the checkpoint (a multi-process resume needs a shared file system); only process 0 writes
     ``run_dir``, shows progress and logs.
 
+    Arguments:
+        problem, method, phases, callback, p0, target_J, constraints, mining: as :func:`ctpg.tune`'s.
+            A resumed run must be given the same phases (their iteration caps may change).
+        run_dir: folder for the run's files (created).
+        resume: continue the run in ``run_dir`` from its checkpoint (identical history).
+        progress: show the compile messages and a progress bar (iteration, phase, J, gradient
+            norm, s/it, failures).
+        checkpoint_every: iterations between checkpoints (1 to 50); one is also written at the end.
+        figures: draw the run's figures into ``run_dir/figures`` at the end.
+        summary_extra: entries added to ``summary.json`` (e.g. the config's case).
+        log: where one-line messages go (default: standard error).
+        sources: more files whose hashes the fingerprint holds (e.g. a config's factory file).
+        accept_changes: resume even though the problem changed (recorded, see above).
+
+    Returns:
+        :class:`ctpg.optimise.records.TrainResult` (``interrupted`` is True after Ctrl-C).
+
     Raises:
         RunError: ``resume`` without a usable checkpoint in ``run_dir`` (the newest is verified and
             the previous one used, with a warning, when it does not), a checkpoint of another
             problem (parameter or scenario count), or a new run into a folder that already holds one.
         ResumeMismatch: a resume with a changed problem (see above).
-        ctpg.runs.rundir.RunLockedError: another live process is writing ``run_dir``.
+        ctpg.errors.RunLockedError: another live process is writing ``run_dir``.
+        ctpg.errors.UsageError: ``checkpoint_every`` outside 1..50.
     """
+    _check_every(checkpoint_every)  # before the folder is made
     method = Interpolating() if method is None else method
     out = Path(run_dir)
     primary = distributed.is_primary()  # in a multi-process run, process 0 alone writes and prints

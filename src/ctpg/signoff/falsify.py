@@ -50,7 +50,7 @@ from ctpg.signoff.montecarlo import Replay, ValidationError, ValidationSettings,
 from ctpg.solve.compiled import compiled
 from ctpg.solve.forward import OK
 from ctpg.solve.gradients import AbstractGradientMethod, Interpolating
-from ctpg.solve.results import STATUS_NAMES
+from ctpg.solve.results import Status
 
 #: Central-difference step of a label's ``build`` Jacobian, relative to its range.
 BUILD_STEP = 1e-6
@@ -322,7 +322,7 @@ def _result(ev: _Evaluator, search: str, bounds: dict[str, tuple[float, float]],
             continue  # the same scenario again (a local search converging)
         kept.append(us[i])
         values = ev.values(us[i])
-        worst.append({"values": values, "cost": float(costs[i]), "status": STATUS_NAMES[ev.statuses[i]],
+        worst.append({"values": values, "cost": float(costs[i]), "status": Status(ev.statuses[i]).message,
                       "replay": replay.command(values, ev.problem.parameters.names, labels) if replay is not None else None})
     trace = np.maximum.accumulate(np.where(np.isfinite(costs), costs, np.inf)) if len(costs) else np.zeros(0)
     points = {k: us[:, j] * ev.width[j] + ev.lo[j] for j, k in enumerate(ev.names)}

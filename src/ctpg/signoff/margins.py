@@ -26,8 +26,8 @@ import numpy as np
 
 from ctpg.model.checks import invalid, require
 from ctpg.signoff.operating_points import OperatingPoints
+from ctpg.signoff.strict_json import finite_or_none
 from ctpg.solve.linearise import AnalysisError, Gains, linearise_many
-from ctpg.solve.results import finite_or_none
 
 #: The fields of :class:`LoopMargins` (None where the margin is infinite or undefined).
 MARGIN_KEYS = ("gm_db", "pm_deg", "dm_s", "sm", "wc_rad_s", "w180_rad_s")

@@ -49,10 +49,11 @@ from ctpg.model.checks import invalid, require, section_from_dict
 from ctpg.model.problem import Problem
 from ctpg.model.scenarios import Scenarios
 from ctpg.signoff.simulation import save_times, scenario_signals
+from ctpg.signoff.strict_json import finite_or_none
 from ctpg.solve.compiled import compiled
-from ctpg.solve.ensemble import _over_devices, split_devices
+from ctpg.solve.ensemble import over_devices, split_devices
 from ctpg.solve.forward import OK, final_cost, finalise, status_of
-from ctpg.solve.results import STATUS_NAMES, finite_or_none
+from ctpg.solve.results import Status
 
 Array = jax.Array
 
@@ -261,7 +262,7 @@ def _compile_chunk(problem: Problem, peaks: Sequence[str], chunk: int, ts: np.nd
         return out
 
     per = lambda p, *data: jax.vmap(lambda x0, r, th: one(p, x0, r, th))(*data)
-    return jax.jit(_over_devices(per, chunk, split_devices()))
+    return jax.jit(over_devices(per, chunk, split_devices()))
 
 
 def simulate(problem: Problem, p: Any, scenarios: Scenarios, settings: ValidationSettings, *, label: str = "",
@@ -489,7 +490,7 @@ class _Worst:
             if len(self.heap) == self.k and key <= self.heap[0][0]:
                 break  # the rest of this chunk is cheaper still
             point = scen.point(int(j))
-            entry = {"index": start + int(j), **point, "cost": float(res.cost[j]), "status": STATUS_NAMES[int(res.status[j])],
+            entry = {"index": start + int(j), **point, "cost": float(res.cost[j]), "status": Status(int(res.status[j])).message,
                      **{m: finite_or_none(float(v[j])) for m, v in res.metrics.items()},
                      "replay": ctrl.replay.command(point, ctrl.problem.parameters.names, labels)}
             item = (key, entry)
@@ -547,7 +548,7 @@ def summarise(ctrl: Controller, scen: Scenarios, res: Results, seed: int, n_wors
         w = _Worst(n_worst)
         w.add(ctrl, scen, res, 0)
         worst = w.entries()
-    by_status = {STATUS_NAMES[s]: int(status_counts[s]) for s in sorted(status_counts)}
+    by_status = {Status(s).message: int(status_counts[s]) for s in sorted(status_counts)}
     return ControllerSummary(
         label=ctrl.label, n=n, seed=int(seed), failure_rate=k / n, failure_ci=[lo, hi], failures_by_status=by_status,
         metrics={"cost": percentiles(res.cost), **{m: percentiles(v) for m, v in res.metrics.items()}},

@@ -9,7 +9,7 @@ collectives are JAX's gloo implementation (``jax_cpu_collectives_implementation`
 default in jax 0.10).
 
 A launch is described by :class:`Launch` (coordinator ``HOST:PORT``, process count,
-this process's id), from the command line (:func:`add_options`, :func:`from_args`) or
+this process's id), from the command line (:mod:`ctpg.cli.options`) or
 from the environment that SLURM (``srun``) and Open MPI (``mpirun``) set, which JAX
 reads itself (:func:`detected`). :func:`initialize` must run before any JAX computation.
 
@@ -19,16 +19,12 @@ References: JAX, "Multi-controller JAX / Distributed arrays and automatic parall
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import os
 from typing import Any
 
 from ctpg.errors import DistributedError
 from ctpg.model.checks import require
-
-#: The command-line flags and the :class:`Launch` fields they set.
-FLAGS = {"coordinator": "--coordinator", "num_processes": "--num-processes", "process_id": "--process-id"}
 
 
 def parse_address(text: str) -> tuple[str, int]:
@@ -71,39 +67,6 @@ class Launch:
         require(isinstance(i, int) and 0 <= i < n, DistributedError, "Launch", "process_id",
                 f"must be in 0..{n - 1} (num_processes = {n})", i)
         require(self.timeout_s >= 1, DistributedError, "Launch", "timeout_s", "must be >= 1 s", self.timeout_s)
-
-
-def add_options(parser: argparse.ArgumentParser) -> None:
-    """The multi-process options of a subcommand (``train``, ``evaluate``, ``validate``):
-    ``--coordinator HOST:PORT --num-processes N --process-id I``, all three or none."""
-    g = parser.add_argument_group(
-        "multi-process (jax.distributed)",
-        "split the scenarios over the devices of several processes (e.g. cluster nodes); give all three, "
-        "or none under srun (SLURM) or mpirun (Open MPI), which JAX detects. Only process 0 writes and prints.")
-    g.add_argument("--coordinator", metavar="HOST:PORT", help="process 0's address and a free port, the same in every process")
-    g.add_argument("--num-processes", type=int, metavar="N", help="number of processes")
-    g.add_argument("--process-id", type=int, metavar="I", help="this process, 0..N-1")
-
-
-def from_args(args: argparse.Namespace) -> Launch | None:
-    """The :class:`Launch` the options of :func:`add_options` give, or None when none is given.
-
-    Raises:
-        DistributedError: some but not all three options, or a bad value (the message names the flag).
-    """
-    given = {f: getattr(args, f, None) for f in FLAGS}
-    if all(v is None for v in given.values()):
-        return None
-    missing = [FLAGS[f] for f, v in given.items() if v is None]
-    if missing:
-        raise DistributedError(f"{', '.join(FLAGS.values())} go together; missing {', '.join(missing)}")
-    try:
-        return Launch(**given)
-    except DistributedError as exc:
-        flag = FLAGS.get(getattr(exc, "field", ""))
-        if flag is None:
-            raise
-        raise DistributedError(f"{flag}: {exc.reason}{exc.got}") from None  # type: ignore[attr-defined]
 
 
 def detected() -> str | None:

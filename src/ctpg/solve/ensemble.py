@@ -63,7 +63,7 @@ def _reduce(problem: Problem, p: Array, res: ScenarioResult) -> EnsembleResult:
     return EnsembleResult(J=jnp.mean(res.cost) + R, grad=jnp.mean(res.grad, axis=0) + dR, per_scenario=res)
 
 
-def _over_devices(per_scenario: Callable[..., ScenarioResult], n: int, devices: list[Any]) -> Callable[..., ScenarioResult]:
+def over_devices(per_scenario: Callable[..., ScenarioResult], n: int, devices: list[Any]) -> Callable[..., ScenarioResult]:
     """Split the scenario axis over ``devices`` (``shard_map``), each running its own vmapped
     solves (its own lockstep); the scenarios are padded to a multiple of the device count.
 
@@ -96,7 +96,7 @@ def _over_devices(per_scenario: Callable[..., ScenarioResult], n: int, devices: 
 
 
 def split_devices(devices: int | None = None) -> list[Any]:
-    """The devices to split a batch of scenarios over (with :func:`_over_devices`): all devices of
+    """The devices to split a batch of scenarios over (with :func:`over_devices`): all devices of
     all processes in a multi-process run (:mod:`ctpg.solve.distributed`), else this process's; ``devices=k``:
     the first k of this process's only (in a multi-process run each process then solves every
     scenario itself, a redundant but correct layout, as for methods that cannot be sharded)."""
@@ -137,7 +137,7 @@ class Ensemble:
         """The jitted ensemble entry point ``which`` for ``n`` scenarios."""
         problem, fn = self.problem, getattr(self.method, which)
         per = lambda p, *data: jax.vmap(lambda x0, r, th: fn(problem, p, x0, r, th))(*data)
-        sharded = _over_devices(per, n, self._devs)
+        sharded = over_devices(per, n, self._devs)
         return jax.jit(lambda p, *data: _reduce(problem, p, sharded(p, *data)))
 
     def compile(self, *which: str) -> float:

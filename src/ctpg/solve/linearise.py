@@ -67,7 +67,7 @@ class View(enum.Enum):
     LOOP_AT_OUTPUT = "loop_at_output"
 
 
-def _jacobians(problem: Any, policy: Any, scheduled: bool, t: Array, s: Array, r: Array, theta: Array) -> dict[str, Array]:
+def jacobians(problem: Any, policy: Any, scheduled: bool, t: Array, s: Array, r: Array, theta: Array) -> dict[str, Array]:
     """The plant and controller Jacobians at one point (module docstring), by ``jax.jacfwd``."""
     st = problem.structure
     nx, nxc = problem.n_x, problem.n_xc
@@ -93,7 +93,7 @@ def _jacobians(problem: Any, policy: Any, scheduled: bool, t: Array, s: Array, r
     return dict(A=A, B=B, C=C, Ac=Ac, Bc=Bc, Cc=Cc, Dc=Dc, K=K0, u=u0, y=y0)
 
 
-def _kept(problem: Any, hold: Sequence[str | int]) -> tuple[np.ndarray, np.ndarray]:
+def kept_rows(problem: Any, hold: Sequence[str | int]) -> tuple[np.ndarray, np.ndarray]:
     """Indices of the plant and controller states kept (those not in ``hold``), by name or index of ``s``."""
     names = list(problem.names.x) + list(problem.names.xc)
     held = set()
@@ -214,7 +214,7 @@ def linearise_many(problem: Any, p: Any, t: Any, s: Any, r: Any, theta: Any = No
     scheduled = _check_gains(gains)
     t, s, r, theta = _points(problem, t, s, r, theta)
     problem = problem.taking(theta)  # an off-nominal theta on a problem whose scenarios share one
-    kx, kc = _kept(problem, hold)
+    kx, kc = kept_rows(problem, hold)
     fn = _compiled(problem, scheduled)
     mats = {k: np.asarray(v) for k, v in fn(jnp.asarray(p, problem.p0.dtype), t, s, r, theta).items()}
     bad = ~np.all(np.isfinite(np.concatenate([v.reshape(len(v), -1) for v in mats.values()], 1)), axis=1)
@@ -225,8 +225,8 @@ def linearise_many(problem: Any, p: Any, t: Any, s: Any, r: Any, theta: Any = No
 
 
 def _compiled(problem: Any, scheduled: bool) -> Any:
-    """The vmapped, jitted Jacobians of :func:`_jacobians` for ``problem`` (``p`` is an argument)."""
-    fn = lambda p, *a: _jacobians(problem, problem.policy_at(p), scheduled, *a)
+    """The vmapped, jitted Jacobians of :func:`jacobians` for ``problem`` (``p`` is an argument)."""
+    fn = lambda p, *a: jacobians(problem, problem.policy_at(p), scheduled, *a)
     return compiled(problem, ("jacobians", scheduled), lambda: jax.jit(jax.vmap(fn, in_axes=(None, 0, 0, 0, 0))))
 
 

@@ -39,7 +39,7 @@ import numpy as np
 
 from ctpg.model.requirements import AbstractRequirement, Margins, Poles
 from ctpg.solve.compiled import compiled
-from ctpg.solve.linearise import _jacobians, _kept
+from ctpg.solve.linearise import jacobians, kept_rows
 
 #: The violation a constraint value that could not be computed (non-finite) counts as.
 UNMEASURED = 1e3
@@ -51,7 +51,7 @@ REFINE_STEPS = 40
 def closed_loop(problem: Any, policy: Any, t: Any, s: Any, r: Any, theta: Any, kx: np.ndarray, kc: np.ndarray,
                 channel: int) -> tuple[Any, Any, Any]:
     """``(A_cl, b, c)`` of the frozen closed loop at one point and the sensitivity at ``channel`` (module docstring)."""
-    m = _jacobians(problem, policy, False, t, s, r, theta)
+    m = jacobians(problem, policy, False, t, s, r, theta)
     A, B, C = m["A"][jnp.ix_(kx, kx)], m["B"][kx], m["C"][:, kx]
     Ac, Bc, Cc, Dc = m["Ac"][jnp.ix_(kc, kc)], m["Bc"][kc], m["Cc"][:, kc], m["Dc"]
     top = jnp.concatenate([A + B @ Dc @ C, B @ Cc], axis=1)
@@ -199,7 +199,7 @@ def _compiled_requirement(problem: Any, index: int) -> Any:
     req = problem.requirements[index]
     pts = req.at.with_theta(problem.parameters.nominal)
     problem = problem.taking(pts.theta)  # points at an off-nominal theta on a problem whose scenarios share one
-    kx, kc = _kept(problem, pts.hold)
+    kx, kc = kept_rows(problem, pts.hold)
     dtype = problem.p0.dtype
     data = tuple(jnp.asarray(a, dtype) for a in (pts.t, pts.s, pts.r, pts.theta))
 

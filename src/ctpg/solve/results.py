@@ -1,47 +1,31 @@
-"""Per-scenario outcomes as an enumeration (like diffrax's ``RESULTS``).
+"""Per-scenario outcomes as an enumeration that carries its messages (like diffrax's ``RESULTS``).
 
 A scenario's status is an integer inside JAX (``ScenarioResult.status``); :class:`Status` names
-the codes, and its :attr:`Status.label` is the text the command-line tool and the files show.
+the codes, and :attr:`Status.message` is the text the command-line tool and the files show.
 """
 
 from __future__ import annotations
 
 import enum
-import math
 
 
 class Status(enum.IntEnum):
-    """How one scenario's solve ended."""
+    """How one scenario's solve ended: ``Status(code).message`` is its text."""
 
-    OK = 0
+    message: str
+
+    def __new__(cls, code: int, message: str) -> Status:
+        obj = int.__new__(cls, code)
+        obj._value_ = code
+        obj.message = message
+        return obj
+
+    OK = 0, "ok"
     #: terminating event: state non-finite or outside the valid region
-    LEFT_VALID_REGION = 1
+    LEFT_VALID_REGION = 1, "left valid region"
     #: max_steps reached, step size collapsed, or another solver failure
-    SOLVER_FAILED = 2
+    SOLVER_FAILED = 2, "solver failed"
     #: the backward (costate) solve failed or gave a non-finite gradient
-    BACKWARD_FAILED = 3
+    BACKWARD_FAILED = 3, "backward solve failed"
     #: the cost itself is not finite
-    NONFINITE_COST = 4
-
-    @property
-    def label(self) -> str:
-        """The status as the tool writes it (``"left valid region"``)."""
-        return _LABELS[self]
-
-
-_LABELS = {
-    Status.OK: "ok",
-    Status.LEFT_VALID_REGION: "left valid region",
-    Status.SOLVER_FAILED: "solver failed",
-    Status.BACKWARD_FAILED: "backward solve failed",
-    Status.NONFINITE_COST: "non-finite cost",
-}
-
-#: Status code -> label (for the edges: tables, CSV, JSON).
-STATUS_NAMES = {int(s): s.label for s in Status}
-
-
-def finite_or_none(v: float) -> float | None:
-    """``v`` as a float, or ``None`` (JSON ``null``) when it is not finite: strict JSON has no NaN/Inf."""
-    v = float(v)
-    return v if math.isfinite(v) else None
+    NONFINITE_COST = 4, "non-finite cost"
