@@ -9,7 +9,7 @@ import equinox as eqx
 import numpy as np
 import pytest
 
-from ctpg.optimise.driver import ensemble_evaluator, minimise
+from ctpg.optimise.minimise import ensemble_evaluator, minimise
 from ctpg.optimise.phases import BFGS, AbstractPhase, Adam, Phase
 from ctpg.optimise.records import Evaluation
 from ctpg.solve.ensemble import Ensemble

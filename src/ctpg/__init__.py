@@ -38,7 +38,7 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
     "ctpg.model.structures": ("LPV", "PID", "CompositeAdaptive", "FunctionStructure", "OpenLoop", "StaticFeedback"),
     "ctpg.model.system": ("System",),
     "ctpg.optimise.constrained": ("AugmentedLagrangian",),
-    "ctpg.optimise.driver": ("ensemble_evaluator", "minimise"),
+    "ctpg.optimise.minimise": ("ensemble_evaluator", "minimise"),
     "ctpg.optimise.phases": ("BFGS", "AbstractPhase", "Adam"),
     "ctpg.optimise.records": ("Evaluation", "Record", "StopReason", "TrainResult", "TrainState"),
     "ctpg.optimise.tune": ("AbstractObserver", "tune"),

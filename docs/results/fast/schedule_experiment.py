@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from ctpg.optimise.driver import ensemble_evaluator, minimise
+from ctpg.optimise.minimise import ensemble_evaluator, minimise
 from ctpg.optimise.phases import BFGS, Adam
 from ctpg.runs import config
 from ctpg.solve.ensemble import Ensemble

@@ -1,6 +1,6 @@
 """The optimiser phases of the paper's Algorithm 2: Adam, then BFGS, on the ensemble cost.
 
-:func:`ctpg.optimise.driver.minimise` drives a list of phases (:class:`Adam`, :class:`BFGS`, either may
+:func:`ctpg.optimise.minimise.minimise` drives a list of phases (:class:`Adam`, :class:`BFGS`, either may
 be left out; any :class:`AbstractPhase`) with an ``evaluate(p) -> Evaluation``
 function (the jitted ensemble cost and gradient, see :func:`ensemble_evaluator`).
 Every iteration is recorded (:class:`Record`) and shown to an optional callback;
@@ -29,7 +29,7 @@ can be checkpointed at any iteration boundary and resumed with an identical hist
   found, or at the cap.
 
 A phase is an :class:`AbstractPhase` (an abstract ``equinox.Module``); :class:`Adam`
-and :class:`BFGS` are its final implementations. :func:`ctpg.optimise.driver.minimise` only calls
+and :class:`BFGS` are its final implementations. :func:`ctpg.optimise.minimise.minimise` only calls
 ``phase.run(driver)``; there is no table of phase types.
 
 References:
@@ -59,13 +59,14 @@ import scipy.optimize as sopt
 
 from ctpg.errors import OptimiserError
 from ctpg.model.checks import require
-from ctpg.optimise.records import Driver, Evaluation, StopReason
+from ctpg.optimise.driver import Driver
+from ctpg.optimise.records import Evaluation, StopReason
 
 
 class AbstractPhase(eqx.Module):
     """One optimiser phase: a frozen, picklable ``equinox.Module`` of plain settings.
 
-    :func:`ctpg.optimise.driver.minimise` runs a phase by calling :meth:`run` with its driver. A phase
+    :func:`ctpg.optimise.minimise.minimise` runs a phase by calling :meth:`run` with its driver. A phase
     reads the current iterate from ``drv.state`` (``p``, ``ev``, and its own
     ``phase_state`` and ``phase_iteration``; ``phase_state`` is None on entry to a
     fresh phase), evaluates trial points with ``drv.evaluate`` and commits each
@@ -153,7 +154,8 @@ class Adam(AbstractPhase):
             st.phase_state = {"opt_state": jax.tree_util.tree_map(np.asarray, opt.init(jnp.asarray(st.p)))}
         n = drv.n_scenarios
         if self.batch and n is None:
-            raise OptimiserError("adam.batch: minibatches need an evaluator that takes a subset (ctpg.optimise.driver.ensemble_evaluator)")
+            raise OptimiserError("adam.batch: minibatches need an evaluator that takes a subset "
+                                 "(ctpg.optimise.minimise.ensemble_evaluator)")
         while st.phase_iteration < self.iterations:
             p, ev = st.p, st.ev
             updates, opt_state = opt.update(jnp.asarray(ev.grad), st.phase_state["opt_state"], jnp.asarray(p))

@@ -19,7 +19,7 @@ import numpy as np
 
 from ctpg.model.problem import Problem
 from ctpg.optimise.constrained import AugmentedLagrangian, RequirementsEvaluator
-from ctpg.optimise.driver import ensemble_evaluator, minimise
+from ctpg.optimise.minimise import ensemble_evaluator, minimise
 from ctpg.optimise.mining import AbstractMining, with_mined
 from ctpg.optimise.phases import BFGS, AbstractPhase, Adam
 from ctpg.optimise.records import Record, StopReason, TrainResult, TrainState
