@@ -19,6 +19,7 @@ import pytest
 from conftest import directional_fd
 from ctpg.model.policies import Constant, flat_layout, from_flat, to_flat
 from ctpg.model.problem import Cost, Plant, SolverSettings, Structure
+from ctpg.runs import registry
 from ctpg.signoff.simulation import save_times
 from ctpg.solve.ensemble import Ensemble
 from ctpg.solve.forward import LEFT_VALID_REGION, OK, solve_forward
@@ -529,7 +530,7 @@ def test_signoff_case():
     g_min, _, pm = disk_gain_phase(float(unstable.alpha_required[0]), -0.5)
     assert -20 * np.log10(g_min) >= 6.0 and pm >= 30.0
     assert cfg.mining.rounds == 0 and cfg.constraints.rounds == 7 and (cfg.adam.batch, cfg.bfgs.iterations) == (0, 60)
-    assert "signoff" in ms.SYSTEM.cases
+    assert "signoff" in registry.builtin("missile").cases
     # the ablations' switches: no requirements (an empty array replaces the tables), the nominal airframe (copies = 0)
     off = cfg.replace(problem={"scenarios": {"copies": 0}})
     nominal = cfgmod.build_problem(off)

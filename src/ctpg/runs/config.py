@@ -9,9 +9,9 @@ sections are the same for every problem: ``[solver]`` (overrides of the problem'
 settings; keys left out keep the problem's), ``[gradient]``, ``[adam]``, ``[bfgs]``,
 ``[output]``.
 
-A built-in problem ships named presets (*cases*, TOML files in ``configs/NAME/``; the
-missile has the paper's ``base``, ``unscaled`` and ``discrete``); ``--config FILE`` is
-merged over the case's file, so it only needs the keys it changes.
+A built-in problem ships named presets (*cases*, TOML files in its package's ``configs/``,
+listed by :mod:`ctpg.runs.registry`; the missile has the paper's ``base``, ``unscaled`` and
+``discrete``); ``--config FILE`` is merged over the case's file, so it only needs the keys it changes.
 
 This is the only place where names become objects (``"Tsit5"`` -> ``diffrax.Tsit5()``,
 ``"interpolating"`` -> :class:`ctpg.solve.gradients.Interpolating`). The rules on values live
@@ -42,6 +42,7 @@ from ctpg.model.checks import ConfigError, coerce, field_names, reworded, sectio
 from ctpg.model.system import System
 from ctpg.optimise.constrained import AugmentedLagrangian
 from ctpg.optimise.phases import BFGS, Adam
+from ctpg.runs import registry
 from ctpg.runs.registry import BUILTIN, DEFAULT
 from ctpg.runs.sources import user_line
 from ctpg.signoff.mining import Mining
@@ -50,11 +51,11 @@ from ctpg.solve import gradients
 
 # --------------------------------------------------------------- systems by name
 def resolve_system(spec: str) -> System:
-    """The system ``spec`` names: a built-in name (:data:`ctpg.runs.registry.BUILTIN`), or
-    ``package.module:NAME`` / ``path/to/file.py:NAME`` where ``NAME`` is a :class:`ctpg.System` or a
-    plain factory function (a system with nothing but its factory)."""
+    """The system ``spec`` names: a built-in name (:data:`ctpg.runs.registry.NAMES`, its module imported
+    on first use), or ``package.module:NAME`` / ``path/to/file.py:NAME`` where ``NAME`` is a
+    :class:`ctpg.System` or a plain factory function (a system with nothing but its factory)."""
     if spec in BUILTIN:
-        return BUILTIN[spec]
+        return registry.system(spec)
     if ":" not in spec:
         raise ConfigError(
             f"experiment.problem: {spec!r} is neither a built-in problem ({', '.join(BUILTIN)}) "

@@ -16,6 +16,10 @@ builds, piece by piece, the :class:`ctpg.model.problem.Problem` of the paper's S
    command-line tool calls with the config's ``[problem]`` tables.
 9. :data:`NAMES` -- names, units and figure choices of the signals.
 
+The cases and optimiser schedules are TOML files in ``configs/`` (``configs/schedules/``); the
+command-line tool lists them, with the paper's table for ``ctpg reproduce``, through
+:mod:`ctpg.runs.registry`.
+
 Plant parameters (model uncertainty): five multiplicative factors, nominal 1,
 ``ca_scale``, ``cn_scale``, ``cm_scale`` multiply ``C_A``, ``C_N``, ``C_M`` wherever they
 appear (forces, moment and the ``a_z`` measurement); ``wa_scale`` and ``za_scale``
@@ -87,13 +91,77 @@ The measured step counts, per-scenario costs and state excursions behind
 from __future__ import annotations
 
 import math
-from importlib import resources
 from typing import Any
 
 from ctpg.model.system import System
-from ctpg.systems.missile.autopilot import *  # noqa: F403
-from ctpg.systems.missile.factory import *  # noqa: F403
-from ctpg.systems.missile.plant import *  # noqa: F403
+from ctpg.systems.missile.autopilot import (
+    CASES,
+    FEEDFORWARD_POLICY,
+    INPUT_SCALE,
+    K_F_MAX,
+    K_LB,
+    K_UB,
+    TAU_REF,
+    WIDTHS,
+    ThreeLoopAutopilot,
+    fixed_gain_policy,
+    make_policy,
+    reference_model_az,
+    running_cost,
+    tracking_cost,
+)
+from ctpg.systems.missile.factory import STRUCTURES, CostSection, PolicySection, ScenariosSection, from_config, make_problem
+from ctpg.systems.missile.plant import (
+    GAIN_NAMES,
+    GAIN_NAMES_FEEDFORWARD,
+    K_A,
+    K_F,
+    K_I,
+    K_R,
+    P_CA,
+    P_CM,
+    P_CN,
+    P_WA,
+    P_ZA,
+    R_AZ_CMD,
+    VALID_BOUNDS,
+    X_ALPHA,
+    X_DELTA,
+    X_DELTA_DOT,
+    X_H,
+    X_NAMES,
+    X_Q,
+    X_THETA,
+    X_V,
+    XC_AZ_REF,
+    XC_INT,
+    XC_NAMES,
+    Y_ABS_ALPHA,
+    Y_AZ,
+    Y_GAMMA,
+    Y_H,
+    Y_MACH,
+    Y_NAMES,
+    Y_Q,
+    Y_V,
+    Aero,
+    MissileConstants,
+    MissilePlant,
+    valid_region,
+)
+from ctpg.systems.missile.settings import (
+    AZ_CMD,
+    FAILURE_COST,
+    H0,
+    MAX_STEPS,
+    NAMES,
+    POLICY_KINDS,
+    REG_WEIGHT,
+    T_SPAN,
+    V0,
+    robust_scenarios,
+    scenario_grid,
+)
 
 #: The default uncertainty model of ``ctpg validate missile`` (:class:`ctpg.signoff.montecarlo.ValidationSettings`):
 #: initial conditions and commands over the training envelope and a little past it (the grid has
@@ -111,13 +179,6 @@ VALIDATION: dict[str, Any] = {
     "envelope": [["V0", "h0"], ["az_cmd", "alpha"], ["cm_scale", "cn_scale"]],
 }
 
-#: The paper's Table 4 (Julia, float32, quad-core 2.8 GHz laptop), for ``ctpg reproduce``.
-PAPER_TABLE = {
-    "base": {"J": 1.993292, "iterations": "1238", "time_s": 5888.4, "per_iter_s": 4.756, "failure": "none"},
-    "unscaled": {"J": 0.866841, "iterations": "2002 (cap)", "time_s": 18419.3, "per_iter_s": 9.200, "failure": "frequent divergence"},
-    "discrete": {"J": 1.744865, "iterations": "2002 (cap)", "time_s": 20293.3, "per_iter_s": 10.137, "failure": "frequent failure"},
-}
-
 
 def _operating_points(problem: Any, p: Any, grid: Any = None) -> Any:
     """Trimmed operating points over ``(h, Mach, alpha)``: :func:`ctpg.systems.missile.trim.operating_points`."""
@@ -126,16 +187,78 @@ def _operating_points(problem: Any, p: Any, grid: Any = None) -> Any:
     return operating_points(problem, p, grid)
 
 
-#: The missile as the command-line tool knows it (``ctpg train missile``).
-SYSTEM = System(
-    factory=from_config,  # noqa: F405
-    name="missile",
-    cases=("base", "unscaled", "discrete", "constant", "robust", "lpv", "lpv_sparse", "signoff"),
-    default_case="base",
-    schedules=("paper", "fast"),
-    reproduced=("base", "unscaled", "discrete"),  # the paper's Table 3
-    configs=resources.files(__name__).joinpath("configs"),
-    validation=VALIDATION,
-    paper_table=PAPER_TABLE,
-    operating_points=_operating_points,
-)
+#: The missile as the tools know it (``ctpg train missile``; its cases, schedules and the paper's
+#: table for ``ctpg reproduce``: :func:`ctpg.runs.registry.builtin`).
+SYSTEM = System(factory=from_config, name="missile", validation=VALIDATION, operating_points=_operating_points)
+
+__all__ = [
+    "AZ_CMD",
+    "CASES",
+    "FAILURE_COST",
+    "FEEDFORWARD_POLICY",
+    "GAIN_NAMES",
+    "GAIN_NAMES_FEEDFORWARD",
+    "H0",
+    "INPUT_SCALE",
+    "K_A",
+    "K_F",
+    "K_F_MAX",
+    "K_I",
+    "K_LB",
+    "K_R",
+    "K_UB",
+    "MAX_STEPS",
+    "NAMES",
+    "POLICY_KINDS",
+    "P_CA",
+    "P_CM",
+    "P_CN",
+    "P_WA",
+    "P_ZA",
+    "REG_WEIGHT",
+    "R_AZ_CMD",
+    "STRUCTURES",
+    "SYSTEM",
+    "TAU_REF",
+    "T_SPAN",
+    "V0",
+    "VALIDATION",
+    "VALID_BOUNDS",
+    "WIDTHS",
+    "XC_AZ_REF",
+    "XC_INT",
+    "XC_NAMES",
+    "X_ALPHA",
+    "X_DELTA",
+    "X_DELTA_DOT",
+    "X_H",
+    "X_NAMES",
+    "X_Q",
+    "X_THETA",
+    "X_V",
+    "Y_ABS_ALPHA",
+    "Y_AZ",
+    "Y_GAMMA",
+    "Y_H",
+    "Y_MACH",
+    "Y_NAMES",
+    "Y_Q",
+    "Y_V",
+    "Aero",
+    "CostSection",
+    "MissileConstants",
+    "MissilePlant",
+    "PolicySection",
+    "ScenariosSection",
+    "ThreeLoopAutopilot",
+    "fixed_gain_policy",
+    "from_config",
+    "make_policy",
+    "make_problem",
+    "reference_model_az",
+    "robust_scenarios",
+    "running_cost",
+    "scenario_grid",
+    "tracking_cost",
+    "valid_region",
+]

@@ -157,7 +157,8 @@ def tracking_cost(a_z: Array, a_z_ref: Array, a_z_cmd: Array, delta_c: Array, de
 CASES = ("base", "unscaled", "discrete")
 
 
-def _check_case(case: str) -> None:
+def check_case(case: str) -> None:
+    """Raise :class:`ConfigError` unless ``case`` is one of the paper's :data:`CASES`."""
     if case not in CASES:
         raise ConfigError(f"unknown missile case {case!r}; known: {', '.join(CASES)}")
 
@@ -182,7 +183,7 @@ def make_policy(
     by layer, row-major, then all biases; see :func:`ctpg.model.policies.flat_layout`).
     ``activations`` defaults to tanh on the hidden layers and a linear output layer.
     """
-    _check_case(case)
+    check_case(case)
     if activations is None:
         activations = ("tanh",) * (len(widths) - 2) + ("linear",)  # ("tanh", "tanh", "linear")
     net = MLP(widths, activations, seed=seed, init=init, dtype=dtype)

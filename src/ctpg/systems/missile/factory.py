@@ -21,7 +21,7 @@ from ctpg.systems.missile.autopilot import (
     K_UB,
     WIDTHS,
     ThreeLoopAutopilot,
-    _check_case,
+    check_case,
     make_policy,
     running_cost,
 )
@@ -68,7 +68,7 @@ def make_problem(
     ``K_F`` (:class:`ThreeLoopAutopilot`; the policy then gives four gains). Solver: Tsit5 on
     ``[0, 3]`` s, saved every 0.01 s.
     """
-    _check_case(case)
+    check_case(case)
     structure = ThreeLoopAutopilot(g=constants.g, feedforward=feedforward)
     if policy is None:
         policy = make_policy(case, seed=seed, init=init, dtype=dtype, **(FEEDFORWARD_POLICY if feedforward else {}))

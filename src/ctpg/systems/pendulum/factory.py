@@ -1,54 +1,15 @@
-"""Damped pendulum with an NN-scheduled PID law: a small nonlinear closed loop.
-
-Plant ``theta'' = -(g/l) sin(theta) - b theta' + u / (m l^2)``, state
-``x = [theta, omega]``, output ``y = x``. Controller :class:`ctpg.model.structures.PID`
-tracking ``r = [theta_ref]`` with gains ``(K_P, K_I, K_D)`` from a bounded MLP
-scheduled on ``(e, theta, omega)``. Cost ``L = (theta - theta_ref)^2 + w_u u^2``,
-terminal ``phi = w_f (theta - theta_ref)^2 + w_f omega^2``, regulariser
-``1e-3 ||p||^2``. Plant parameters (nominal 1): ``mass_scale`` and ``damping_scale``
-multiply ``m`` and ``b``. Used by the tests as the nonlinear ensemble with known structure,
-and the built-in problem ``ctpg train pendulum`` (:func:`pendulum_problem` is its factory).
-"""
+"""The pendulum's problem: the signal names and the factory of ``ctpg train pendulum`` (see :mod:`ctpg.systems.pendulum`)."""
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Mapping, Sequence
-from importlib import resources
-from typing import ClassVar
-
-import jax
-import jax.numpy as jnp
 
 from ctpg.model.policies import MLP, Bounded
-from ctpg.model.problem import Cost, L2Regulariser, PlantParameters, Problem, SolverSettings, StateBounds
+from ctpg.model.problem import Cost, L2Regulariser, Problem, SolverSettings, StateBounds
 from ctpg.model.scenarios import Scenarios
 from ctpg.model.signals import SignalNames, Surface, Tracking
 from ctpg.model.structures import PID
-from ctpg.model.system import System
-
-Array = jax.Array
-
-
-@dataclasses.dataclass(frozen=True)
-class Pendulum:
-    g: float = 9.81
-    length: float = 1.0
-    mass: float = 1.0
-    damping: float = 0.1
-    n_x: ClassVar[int] = 2
-    n_u: ClassVar[int] = 1
-    parameters: ClassVar[PlantParameters] = PlantParameters(("mass_scale", "damping_scale"), (1.0, 1.0), lower=(0.0, 0.0))
-
-    def dynamics(self, t: Array, x: Array, u: Array, params: Array) -> Array:
-        theta, omega = x
-        mass, damping = self.mass * params[0], self.damping * params[1]
-        domega = -(self.g / self.length) * jnp.sin(theta) - damping * omega + u[0] / (mass * self.length**2)
-        return jnp.stack([omega, domega])
-
-    def output(self, t: Array, x: Array, params: Array) -> Array:
-        return x
-
+from ctpg.systems.pendulum.plant import Pendulum
 
 NAMES = SignalNames(
     x=("theta", "omega"), xc=("int_e",), y=("theta", "omega"), r=("theta_ref",), u=("torque",),
@@ -104,8 +65,3 @@ def pendulum_problem(
         failure_cost=failure_cost,
         names=NAMES,
     )
-
-
-#: The pendulum PID as the command-line tool knows it (``ctpg train pendulum``).
-SYSTEM = System(factory=pendulum_problem, name="pendulum", cases=("default",),
-                configs=resources.files("ctpg.systems").joinpath("configs", "pendulum"))
