@@ -3,6 +3,10 @@
 import ast
 import importlib.util
 import json
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -13,7 +17,7 @@ import pytest
 from ctpg.model.policies import MLP, Bounded, Constant, Linear, Normalised
 from ctpg.reporting.export import write_export
 from ctpg.runs.config import read_grid
-from ctpg.signoff import export
+from ctpg.signoff import export, exported_schedule
 from ctpg.signoff.export import ExportError
 from ctpg.systems.pendulum import pendulum_problem
 
@@ -83,7 +87,7 @@ def test_export_writes_the_files_and_schedule_py_is_the_policy(exported):
     src = (out / "schedule.py").read_text()
     imported = {a.name for node in ast.walk(ast.parse(src)) if isinstance(node, ast.Import | ast.ImportFrom)
                 for a in (node.names if isinstance(node, ast.Import) else [ast.alias(node.module)])}
-    assert imported == {"numpy"}  # no JAX, no ctpg
+    assert imported - set(sys.stdlib_module_names) == {"numpy"}  # no JAX, no ctpg
     spec = importlib.util.spec_from_file_location("exported_schedule", out / "schedule.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
@@ -95,6 +99,48 @@ def test_export_writes_the_files_and_schedule_py_is_the_policy(exported):
     sj = json.loads((out / "schedule.json").read_text())
     assert sj["policy"]["layer"] == "bounded" and sj["inputs"][0] == {"name": "e", "unit": "rad"}
     assert any("sigmoid" in line for line in sj["formula"])
+
+
+def test_schedule_py_is_the_package_module_and_runs_alone_with_numpy(exported):
+    """The file written is ctpg.signoff.exported_schedule byte for byte (the module ruff and these tests see), and a
+    fresh interpreter that cannot import ctpg, JAX, equinox, diffrax or SciPy gets the policy's gains from it."""
+    prob, p, out, _ = exported
+    assert (out / "schedule.py").read_bytes() == Path(exported_schedule.__file__).read_bytes() == export.evaluator_source()
+    x = np.random.default_rng(6).uniform(-2, 2, (300, 3))
+    np.save(out / "x.npy", x)
+    script = textwrap.dedent(f"""
+        import sys
+
+        class Refuse:
+            def find_spec(self, name, path=None, target=None):
+                if name.split(".")[0] in {{"ctpg", "jax", "jaxlib", "equinox", "diffrax", "scipy"}}:
+                    raise ImportError(f"refused: {{name}}")
+
+        sys.meta_path.insert(0, Refuse())
+        sys.path.insert(0, {str(out)!r})
+        import numpy as np
+
+        before = set(sys.modules)
+        import schedule
+        assert schedule.INPUTS == ("e", "theta", "omega") and schedule.GAINS == ("K_P", "K_I", "K_D"), (schedule.INPUTS, schedule.GAINS)
+        np.save({str(out / "k.npy")!r}, schedule.gains(np.load({str(out / "x.npy")!r})))
+        print(sorted({{m.split(".")[0] for m in set(sys.modules) - before}} - set(sys.stdlib_module_names)))
+    """)
+    run = subprocess.run([sys.executable, "-I", "-c", script], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.split() == ["['schedule']"]  # beside NumPy, no module outside the standard library was loaded
+    np.testing.assert_allclose(np.load(out / "k.npy"), _network(prob.policy_at(jnp.asarray(p)))(x), rtol=0, atol=1e-12)
+
+
+def test_exported_schedule_reads_only_its_own_schema(exported, tmp_path):
+    _, _, out, _ = exported
+    x = np.random.default_rng(7).uniform(-1, 1, (5, 3))
+    np.testing.assert_array_equal(exported_schedule.load(out / "schedule.json")(x),
+                                  export.evaluator(json.loads((out / "schedule.json").read_text())["policy"], "abc")(x))
+    bad = tmp_path / "schedule.json"
+    bad.write_text(json.dumps({"schema": "ctpg-schedule/0", "inputs": [], "policy": {}}))
+    with pytest.raises(ValueError, match="not a ctpg-schedule/1 file \\(schema 'ctpg-schedule/0'\\)"):
+        exported_schedule.load(bad)
 
 
 def test_tables_and_report(exported):

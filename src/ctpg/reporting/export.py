@@ -6,15 +6,15 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ctpg.reporting.files import atomic_write_text, write_json
-from ctpg.signoff.export import EVALUATOR, N_RANDOM, SCHEMA, ScheduleExport, formula, refine
+from ctpg.reporting.files import atomic_write_bytes, atomic_write_text, write_json
+from ctpg.signoff.export import N_RANDOM, ScheduleExport, evaluator_source, formula, refine
+from ctpg.signoff.exported_schedule import SCHEMA
 
 
 def write_export(ex: ScheduleExport, out: str | Path, *, source: str = "", command: str = "", onnx: bool = True) -> list[Path]:
@@ -26,7 +26,7 @@ def write_export(ex: ScheduleExport, out: str | Path, *, source: str = "", comma
     write_json(out / "schedule.json", {"schema": SCHEMA, "source": source, "inputs": [{"name": n, "unit": units[n]} for n in inputs],
                                        "gains": [{"name": n, "unit": units[n]} for n in gain_names], "formula": formula(spec),
                                        "policy": spec})
-    atomic_write_text(out / "schedule.py", schedule_py(spec, inputs, gain_names, units, source))
+    atomic_write_bytes(out / "schedule.py", evaluator_source())  # ctpg.signoff.exported_schedule, unchanged: it reads schedule.json
     _write_tables(out, ex.T, ex.axes, inputs, gain_names, units, source)
     onnx_line = write_onnx(ex.policy, out / "schedule.onnx", ex.network, ex.probe) if onnx else "ONNX: not asked for."
     md = _export_md(source, command, inputs, gain_names, units, ex.axes, ex.lo, ex.hi, ex.err, ex.err_fine, ex.err_axis,
@@ -35,23 +35,6 @@ def write_export(ex: ScheduleExport, out: str | Path, *, source: str = "", comma
     files = ["schedule.json", "schedule.py", "table.csv", "table.json", "export.md"]
     files += ["schedule.onnx"] if (out / "schedule.onnx").exists() else []
     return [out / f for f in files]
-
-
-def schedule_py(spec: Mapping[str, Any], inputs: Sequence[str], gain_names: Sequence[str], units: Mapping[str, str], source: str) -> str:
-    """The text of ``schedule.py``."""
-    doc = "\n".join(["Gain schedule exported by ctpg (self-contained: needs only NumPy).", "",
-                     f"Source: {source}", "",
-                     "Inputs (raw, in this order): " + ", ".join(f"{n} [{units.get(n, '-')}]" for n in inputs),
-                     "Outputs: " + ", ".join(gain_names), "", "Formula:", *("    " + ln for ln in formula(spec)), "",
-                     "Usage: ``from schedule import gains; K = gains([[...], ...])``."])
-    return (f'"""{doc}\n"""\n' + EVALUATOR.replace("import numpy as np\n", "import numpy as np\n\n"
-            f"INPUTS = {tuple(inputs)!r}\nGAINS = {tuple(gain_names)!r}\nN_INPUTS = {len(inputs)}\nN_GAINS = {len(gain_names)}\n"
-            f"SPEC = {_py_literal(spec)}  # noqa: E501 (generated: the weights)\n", 1))
-
-
-def _py_literal(obj: Any) -> str:
-    """``obj`` as a Python literal (``None`` where JSON would write ``null``); floats by shortest round-trip repr."""
-    return repr(json.loads(json.dumps(obj)))
 
 
 # --------------------------------------------------------------------------- ONNX
@@ -119,7 +102,7 @@ def _export_md(source: str, command: str, inputs: Sequence[str], gain_names: Seq
         f"# Exported schedule of {source}", "", *([f"Made with `{command}`.", ""] if command else []),
         "## Files", "",
         "- `schedule.json`: the policy's layers (sizes, activations, weights, input scaling, output bounds) and its formula.",
-        "- `schedule.py`: NumPy only; `gains(inputs)` maps raw scheduling variables (N, "
+        "- `schedule.py`: NumPy only, reads `schedule.json` beside it; `gains(inputs)` maps raw scheduling variables (N, "
         f"{len(inputs)}) in the order {', '.join(inputs)} to gains (N, {len(gain_names)}) {', '.join(gain_names)}. "
         f"Checked against the network at the table's grid and 256 random points: max abs difference {mismatch:.1e}.",
         "- `table.csv` (one row per grid point, first axis outermost) and `table.json` (axes and gain arrays).",

@@ -7,8 +7,9 @@ nested in any order), :func:`export_run` writes
 
 - ``schedule.json``: the policy as nested layers (sizes, activations, weights, input scaling,
   output bounds) and the formula it implements, written out;
-- ``schedule.py``: a self-contained NumPy module (no JAX, no ctpg) with ``gains(inputs)`` on the
-  raw scheduling variables, shape ``(N, n_inputs) -> (N, n_gains)`` (or one point ``(n_inputs,)``),
+- ``schedule.py``: the module :mod:`ctpg.signoff.exported_schedule`, copied byte for byte: NumPy only
+  (no JAX, no ctpg), it reads ``schedule.json`` beside it and gives ``gains(inputs)`` on the raw
+  scheduling variables, shape ``(N, n_inputs) -> (N, n_gains)`` (or one point ``(n_inputs,)``),
   equal to the policy to rounding (1e-12 in float64, tested);
 - ``table.csv`` / ``table.json``: the gains on a grid of the scheduling variables (default: over
   the training envelope, the box the training simulations visited; ``--grid`` gives the axes), with
@@ -30,12 +31,14 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
+from importlib import resources
 from typing import Any
 
 import numpy as np
 
 from ctpg.errors import ExportError
 from ctpg.model.policies import PolicyError, spec_of
+from ctpg.signoff.exported_schedule import evaluator
 from ctpg.signoff.margins import visited_inputs
 from ctpg.signoff.operating_points import check_axes as _check_axes
 
@@ -43,7 +46,6 @@ from ctpg.signoff.operating_points import check_axes as _check_axes
 DEFAULT_POINTS = 9
 #: Random points (besides the mid-cell points) at which the interpolation error is measured.
 N_RANDOM = 2000
-SCHEMA = "ctpg-schedule/1"
 
 
 # ------------------------------------------------------------------ the policy as data
@@ -76,59 +78,11 @@ def formula(spec: Mapping[str, Any], x: str = "x", out: str = "K") -> list[str]:
     return [f"{out} = values = {spec['values']}  (constant)"]
 
 
-# The evaluator, written once: schedule.py carries this text verbatim, and export checks it here.
-EVALUATOR = '''
-import numpy as np
-
-ACTIVATIONS = {
-    "tanh": np.tanh,
-    "relu": lambda z: np.maximum(z, 0.0),
-    "sigmoid": lambda z: 1.0 / (1.0 + np.exp(-z)),
-    "softplus": lambda z: np.logaddexp(0.0, z),
-    "elu": lambda z: np.where(z > 0, z, np.expm1(np.minimum(z, 0.0))),
-    "identity": lambda z: z,
-    "linear": lambda z: z,
-}
-
-
-def _layer(spec, x):
-    """``x``: (N, n_in) -> (N, n_out) for one layer description."""
-    kind = spec["layer"]
-    if kind == "normalised":
-        return _layer(spec["inner"], x / np.asarray(spec["scale"], float))
-    if kind == "bounded":
-        z = _layer(spec["inner"], x)
-        lo, hi = np.asarray(spec["lower"], float), np.asarray(spec["upper"], float)
-        return lo + (hi - lo) * (1.0 / (1.0 + np.exp(-z)))
-    if kind == "mlp":
-        for W, b, act in zip(spec["weights"], spec["biases"], spec["activations"]):
-            x = ACTIVATIONS[act](x @ np.asarray(W, float).T + np.asarray(b, float))
-        return x
-    if kind == "linear":
-        z = x @ np.asarray(spec["W"], float).T
-        return z if spec["b"] is None else z + np.asarray(spec["b"], float)
-    if kind == "constant":
-        return np.broadcast_to(np.asarray(spec["values"], float), (x.shape[0], len(spec["values"]))).copy()
-    raise ExportError(f"unknown layer {kind!r}")
-
-
-def gains(inputs):
-    """The gains at raw scheduling variables ``inputs``: shape (N, N_INPUTS) -> (N, N_GAINS), or (N_INPUTS,) -> (N_GAINS,)."""
-    x = np.asarray(inputs, dtype=float)
-    one = x.ndim == 1
-    x = np.atleast_2d(x)
-    if x.ndim != 2 or x.shape[1] != N_INPUTS:
-        raise ExportError(f"inputs must have shape (N, {N_INPUTS}) ({', '.join(INPUTS)}), got {np.shape(inputs)}")
-    K = _layer(SPEC, x)
-    return K[0] if one else K
-'''
-
-
-def evaluator(spec: Mapping[str, Any], inputs: Sequence[str]) -> Any:
-    """``gains`` of :data:`EVALUATOR` bound to ``spec`` (what ``schedule.py`` computes)."""
-    ns: dict[str, Any] = {"SPEC": spec, "INPUTS": tuple(inputs), "N_INPUTS": len(inputs)}
-    exec(EVALUATOR, ns)
-    return ns["gains"]
+def evaluator_source() -> bytes:
+    """The bytes of :mod:`ctpg.signoff.exported_schedule`, which ``ctpg export`` writes as ``schedule.py``
+    unchanged: the file written is the module linted and tested here, and its :func:`evaluator` is what
+    :func:`schedule_export` checks against the network."""
+    return resources.files("ctpg.signoff").joinpath("exported_schedule.py").read_bytes()
 
 
 # ------------------------------------------------------------------------ tables
