@@ -8,6 +8,7 @@ import pytest
 
 from conftest import LQR
 from ctpg.solve.costate import (
+    Backward,
     adjoint_products,
     backsolve_backward,
     costate_backward,
@@ -87,16 +88,17 @@ def lqr_passes(lqr_tight):
     def run(p, t_start):
         def one(x0, r, th):
             fwd = solve_forward(prob, p, x0, r, th, dense=True)
-            bwd = costate_backward(prob, fwd, p, r, th, t_start, rtol, atol)
-            g_bs, lam_bs, s_back, ok_bs, st_bs = backsolve_backward(prob, fwd.ys[-1][: prob.n_s], p, r, th, t_start, rtol, atol)
-            passes = dict(grid=forward_grid_backward(prob, fwd, p, r, th, t_start, rtol, atol),
-                          steps=interpolating_backward(prob, fwd, p, r, th, t_start, rtol, atol, mu="steps"),
-                          ode=interpolating_backward(prob, fwd, p, r, th, t_start, rtol, atol, mu="ode"))
+            b = Backward(prob, p, r, th, t_start, rtol, atol)
+            bwd = costate_backward(b, fwd)
+            g_bs, lam_bs, s_back, ok_bs, st_bs = backsolve_backward(b, fwd.ys[-1][: prob.n_s])
+            passes = dict(grid=forward_grid_backward(b, fwd),
+                          steps=interpolating_backward(b, fwd, mu="steps"),
+                          ode=interpolating_backward(b, fwd, mu="ode"))
             return dict(
                 status=status_of(fwd),
                 fwd_accepted=fwd.stats["num_accepted_steps"],
                 **{k: (g, ok, st) for k, (g, _, ok, st) in passes.items()},
-                quadrature=gradient_quadrature(prob, fwd, bwd, p, r, th, t_start, rtol, atol),
+                quadrature=gradient_quadrature(b, fwd, bwd),
                 backsolve=(g_bs, ok_bs, st_bs),
                 lam0={**{k: v[1] for k, v in passes.items()}, "quadrature": bwd.ys[-1], "backsolve": lam_bs},
                 s_back=s_back,
@@ -203,7 +205,7 @@ def test_forward_grid_takes_no_step_longer_than_a_forward_step(pendulum_default,
     def run(p):
         def one(x0, r, th):
             fwd = solve_forward(prob, p, x0, r, th, dense=True)
-            _, _, ok, (acc, _) = forward_grid_backward(prob, fwd, p, r, th, jnp.asarray(prob.t_span[1]), rtol, atol)
+            _, _, ok, (acc, _) = forward_grid_backward(Backward(prob, p, r, th, jnp.asarray(prob.t_span[1]), rtol, atol), fwd)
             return status_of(fwd), fwd.stats["num_accepted_steps"], ok, acc
 
         return jax.vmap(one)(x0s, rs, ths)

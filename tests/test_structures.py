@@ -1,4 +1,5 @@
-"""ctpg.model.structures: the controller structures' laws by hand, and the abstract/final pattern."""
+"""ctpg.model.structures: the controller structures' laws by hand, and the abstract/final pattern
+(with ctpg.model.regularisers' L1 output penalty, the LPV structure's sparsity term)."""
 
 import dataclasses
 import functools
@@ -10,20 +11,22 @@ import numpy as np
 import pytest
 
 import ctpg.model.policies
+import ctpg.model.problem
 import ctpg.model.structures
 import ctpg.optimise.phases
 import ctpg.solve.gradients
 from ctpg.model.policies import AbstractPolicy
+from ctpg.model.regularisers import L1OutputRegulariser, L2Regulariser
 from ctpg.model.structures import (
     LPV,
     PID,
+    AbstractDirectPolicy,
     AbstractObservation,
     AbstractStructure,
     AbstractTrimmable,
     CompositeAdaptive,
     FilteredDerivative,
     FunctionStructure,
-    L1OutputRegulariser,
     OpenLoop,
     StaticFeedback,
     StructureError,
@@ -116,6 +119,20 @@ def test_static_feedback():
     assert s.n_xc == 0 and s.n_gains == 2
 
 
+def test_direct_policies_differ_only_in_what_the_policy_sees():
+    """OpenLoop and StaticFeedback share AbstractDirectPolicy's empty state (in the argument's dtype)
+    and u = K; the base alone, without policy_inputs, cannot be built (TypeError)."""
+    y32, r32 = jnp.asarray(Y, jnp.float32), jnp.asarray(R, jnp.float32)
+    for s in (OpenLoop(n_gains=3), StaticFeedback(n_gains=3)):
+        assert s.xc0(r32).shape == (0,) and s.xc0(r32).dtype == jnp.float32
+        assert s.dynamics(T, jnp.zeros(0), y32, R, K).shape == (0,) and s.dynamics(T, jnp.zeros(0), y32, R, K).dtype == jnp.float32
+        close(s.control(T, jnp.zeros(0), Y, R, K), K)
+    close(OpenLoop(n_gains=3).policy_inputs(T, jnp.zeros(0), jnp.asarray(Y), R), [T])
+    close(StaticFeedback(n_gains=3).policy_inputs(T, jnp.zeros(0), jnp.asarray(Y), R), Y)
+    with pytest.raises(TypeError):
+        AbstractDirectPolicy()
+
+
 def test_function_structure_calls_the_given_functions():
     """Each method returns its function's value at the same arguments (values by hand)."""
     s = FunctionStructure(
@@ -151,11 +168,12 @@ _METHODS = ("xc0", "policy_inputs", "dynamics", "control")
 
 
 def _structure_class(skip):
-    """A subclass with n_xc/n_gains set and every abstract method but ``skip`` implemented."""
-    body = {"__annotations__": {"n_xc": ClassVar[int], "n_gains": ClassVar[int]}, "n_xc": 0, "n_gains": 1}
-    for m in _METHODS:
+    """A subclass with n_xc = 2, n_gains = 5 and every abstract method but ``skip`` implemented,
+    the i-th of ``_METHODS`` returning ``[i]``."""
+    body = {"__annotations__": {"n_xc": ClassVar[int], "n_gains": ClassVar[int]}, "n_xc": 2, "n_gains": 5}
+    for i, m in enumerate(_METHODS):
         if m != skip:
-            body[m] = lambda self, *args: jnp.zeros(1)
+            body[m] = lambda self, *args, _i=i: jnp.array([float(_i)])
     return type(f"Without_{skip}", (AbstractStructure,), body)
 
 
@@ -167,9 +185,14 @@ def test_incomplete_structure_cannot_be_instantiated(missing):
 
 
 def test_complete_structure_can_be_instantiated():
-    """The control case of the test above: with all four methods the same subclass builds."""
+    """The control case of the test above: with all four methods the same subclass builds, keeps its
+    sizes, and each method is its own (xc0 -> [0], policy_inputs -> [1], dynamics -> [2], control -> [3])."""
     s = _structure_class(None)()
-    assert isinstance(s, AbstractStructure)
+    assert (s.n_xc, s.n_gains) == (2, 5)
+    close(s.xc0(R), [0.0])
+    close(s.policy_inputs(T, XC, Y, R), [1.0])
+    close(s.dynamics(T, XC, Y, R, K), [2.0])
+    close(s.control(T, XC, Y, R, K), [3.0])
 
 
 def _is_abstract_attr(attr):
@@ -219,6 +242,7 @@ def _concrete_subclasses(module, base):
 
 FAMILIES = [
     (ctpg.model.structures, AbstractStructure, {"OpenLoop", "StaticFeedback", "PID", "FunctionStructure", "LPV", "CompositeAdaptive"}),
+    (ctpg.model.structures, AbstractDirectPolicy, {"OpenLoop", "StaticFeedback"}),
     (ctpg.model.structures, AbstractObservation, {"FilteredDerivative"}),
     (ctpg.model.structures, AbstractTrimmable, {"LPV"}),
     (ctpg.solve.gradients, AbstractGradientMethod, {"Interpolating", "Quadrature", "Backsolve", "Direct", "Euler"}),
@@ -307,8 +331,6 @@ def test_l1_output_regulariser_value_and_gradient():
     dR/dK = w K / sqrt(K^2+eps^2) / s (0 at K = 0), plus the L2 term's 2 c p."""
     pol = ctpg.model.policies.Constant([0.5, -2.0, 0.0])
     eps, w, sc = 1e-3, 0.3, np.array([1.0, 2.0, 1.0])
-    from ctpg.model.problem import L2Regulariser
-
     R = L1OutputRegulariser(pol, np.zeros((4, 2)), w, scale=sc, epsilon=eps, plus=L2Regulariser(0.1))
     K = np.array([0.5, -2.0, 0.0])
     a = (np.sqrt(K**2 + eps**2) - eps) / sc
@@ -319,6 +341,15 @@ def test_l1_output_regulariser_value_and_gradient():
     np.testing.assert_allclose(np.asarray(jax.grad(R)(p)), w * K / np.sqrt(K**2 + eps**2) / sc + 0.2 * K, rtol=1e-12)
     with pytest.raises(StructureError, match="L1OutputRegulariser.weight"):
         L1OutputRegulariser(pol, np.zeros((1, 2)), -1.0)
+
+
+def test_regularisers_are_importable_from_their_old_places():
+    """ctpg.model.regularisers holds both; ctpg.model.structures and ctpg.model.problem re-export the same
+    classes (not copies), and L2 is w ||p||^2: 0.1 (1 + 4 + 9) = 1.4."""
+    assert ctpg.model.structures.L1OutputRegulariser is L1OutputRegulariser
+    assert ctpg.model.problem.L2Regulariser is L2Regulariser
+    assert L1OutputRegulariser.__module__ == L2Regulariser.__module__ == "ctpg.model.regularisers"
+    np.testing.assert_allclose(float(L2Regulariser(0.1)(jnp.array([1.0, -2.0, 3.0]))), 1.4, rtol=1e-15)
 
 
 # ------------------------------------------------------ composite adaptive

@@ -37,6 +37,7 @@ from jax.flatten_util import ravel_pytree
 from ctpg.errors import ProblemError
 from ctpg.model.checks import invalid, require
 from ctpg.model.precision import problem_dtype
+from ctpg.model.regularisers import L2Regulariser as L2Regulariser  # re-exported from its old place
 from ctpg.model.requirements import AbstractRequirement, requirement_names
 from ctpg.model.scenarios import Scenarios
 from ctpg.model.signals import SignalNames
@@ -167,7 +168,7 @@ class Cost:
     """Bolza cost ``phi(x(t_f)) + int L dt`` plus a parameter regulariser ``R(p)``.
 
     ``running(t, x, xc, y, u, r)``, ``terminal(x, xc, r)`` and ``regulariser(p)``
-    (on the flat parameter vector) each return a scalar. ``terminal`` and
+    (on the flat parameter vector, e.g. one of :mod:`ctpg.model.regularisers`) each return a scalar. ``terminal`` and
     ``regulariser`` may be ``None`` (zero).
     """
 
@@ -184,16 +185,6 @@ class Cost:
         if self.regulariser is None:
             return jnp.zeros((), p.dtype)
         return jnp.asarray(self.regulariser(p), p.dtype)
-
-
-@dataclasses.dataclass(frozen=True)
-class L2Regulariser:
-    """``R(p) = weight * ||p||_2^2`` (paper, Table 2: weight 1e-4)."""
-
-    weight: float
-
-    def __call__(self, p: Array) -> Array:
-        return self.weight * jnp.sum(p**2)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -4,16 +4,18 @@ The three parametrisations of the paper are all structures:
 
 - :class:`OpenLoop`: ``u = pi(t; p)`` (policy input is time);
 - :class:`StaticFeedback`: ``u = pi(y; p)`` (closed-loop form; ``y = x`` for state feedback);
+  both are :class:`AbstractDirectPolicy` (no controller state, ``u = K``);
 - a fixed structure with tunable elements ``u = C(K, x)``, ``K = pi(t, x; p)``:
   :class:`PID` here, the three-loop autopilot (paper, eq. (13)) in
   :mod:`ctpg.systems.missile`, or :class:`FunctionStructure` from plain functions.
 
 and the paper's two further examples of Section 3: :class:`LPV` (``K_LPV``, eq. (9)), whose
-gains are the controller's state-space matrices, with :class:`L1OutputRegulariser` to find
-a sparse loop structure, and :class:`CompositeAdaptive` (``K_CAd``, eq. (10)), whose gains
-are the low-pass filter bandwidth and the composite adaptation gain of a composite
-model-reference adaptive law (the observation ``Y(t)`` of the uncertainty formed by an
-:class:`AbstractObservation`, e.g. :class:`FilteredDerivative`).
+gains are the controller's state-space matrices, with
+:class:`ctpg.model.regularisers.L1OutputRegulariser` to find a sparse loop structure, and
+:class:`CompositeAdaptive` (``K_CAd``, eq. (10)), whose gains are the low-pass filter
+bandwidth and the composite adaptation gain of a composite model-reference adaptive law (the
+observation ``Y(t)`` of the uncertainty formed by an :class:`AbstractObservation`, e.g.
+:class:`FilteredDerivative`).
 
 Every structure is an :class:`AbstractStructure` (equinox's abstract/final pattern):
 ``n_xc`` controller states, ``n_gains`` tunable elements, ``xc0(r)``,
@@ -24,7 +26,6 @@ Every structure is an :class:`AbstractStructure` (equinox's abstract/final patte
 from __future__ import annotations
 
 import abc
-import dataclasses
 from collections.abc import Callable
 from typing import Any, ClassVar
 
@@ -35,6 +36,7 @@ import numpy as np
 
 from ctpg.errors import StructureError
 from ctpg.model.checks import invalid, require
+from ctpg.model.regularisers import L1OutputRegulariser as L1OutputRegulariser  # re-exported from its old place
 
 Array = jax.Array
 
@@ -101,42 +103,43 @@ def _no_state(r: Array) -> Array:
     return jnp.zeros((0,), r.dtype)
 
 
-class OpenLoop(AbstractStructure):
-    """Open-loop control ``u(t) = pi(t; p)``."""
+class AbstractDirectPolicy(AbstractStructure):
+    """The policy is the controller: ``u = K = pi(inputs; p)``, no controller state (paper,
+    Section 3: the open-loop and the closed-loop parametrisations).
 
-    n_gains: int = eqx.field(static=True)
+    ``n_xc = 0``, ``x_c(0)`` and ``f_c`` are empty and ``g`` returns ``K`` itself, so a concrete
+    structure of this kind says only what the policy sees (:meth:`policy_inputs`) and declares
+    ``n_gains``, the size of ``u``.
+    """
+
     n_xc: ClassVar[int] = 0
 
     def xc0(self, r: Array) -> Array:
         return _no_state(r)
+
+    def dynamics(self, t: Array, xc: Array, y: Array, r: Array, K: Array) -> Array:
+        return _no_state(y)
+
+    def control(self, t: Array, xc: Array, y: Array, r: Array, K: Array) -> Array:
+        return K
+
+
+class OpenLoop(AbstractDirectPolicy):
+    """Open-loop control ``u(t) = pi(t; p)``: the policy sees time alone, ``[t]`` in ``y``'s dtype."""
+
+    n_gains: int = eqx.field(static=True)
 
     def policy_inputs(self, t: Array, xc: Array, y: Array, r: Array) -> Array:
         return jnp.reshape(jnp.asarray(t, y.dtype), (1,))
 
-    def dynamics(self, t: Array, xc: Array, y: Array, r: Array, K: Array) -> Array:
-        return _no_state(y)
 
-    def control(self, t: Array, xc: Array, y: Array, r: Array, K: Array) -> Array:
-        return K
-
-
-class StaticFeedback(AbstractStructure):
+class StaticFeedback(AbstractDirectPolicy):
     """Closed-loop control ``u = pi(y; p)``; with ``y = x`` this is state feedback."""
 
     n_gains: int = eqx.field(static=True)
-    n_xc: ClassVar[int] = 0
-
-    def xc0(self, r: Array) -> Array:
-        return _no_state(r)
 
     def policy_inputs(self, t: Array, xc: Array, y: Array, r: Array) -> Array:
         return y
-
-    def dynamics(self, t: Array, xc: Array, y: Array, r: Array, K: Array) -> Array:
-        return _no_state(y)
-
-    def control(self, t: Array, xc: Array, y: Array, r: Array, K: Array) -> Array:
-        return K
 
 
 class PID(AbstractStructure):
@@ -342,70 +345,6 @@ class LPV(AbstractStructure, AbstractTrimmable):
     def trim_note(self) -> str:
         return ("LPV controller stationary (f_c = 0) with its output equal to the trim input; its state and the reference are "
                 "unknowns of the trim, the reference being the one that holds the trim (an LPV need not integrate a tracking error)")
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class L1OutputRegulariser:
-    """Sparsity-promoting regulariser on the policy's *outputs* (paper, Section 3, after eq. (9)).
-
-    .. math::  R(p) = w \\frac{1}{M}\\sum_{m=1}^{M} \\sum_i
-               \\frac{\\sqrt{K_i(v_m; p)^2 + \\epsilon^2} - \\epsilon}{s_i} \\;(+\\; R_0(p))
-
-    ``K(v_m; p)`` is the policy at the fixed scheduling points ``points`` (``(M, n_inputs)``,
-    e.g. a grid over the flight envelope, or the scenarios' initial scheduling values),
-    ``s_i`` per-gain scales (default 1) and ``epsilon`` a small smoothing of ``|K|`` (so that
-    BFGS sees a differentiable cost; the penalty is ``|K_i| - epsilon`` for ``|K_i| >> epsilon``).
-    ``plus`` adds another regulariser on ``p`` (e.g. :class:`ctpg.model.problem.L2Regulariser`).
-    Plug it in as ``Cost(..., regulariser=L1OutputRegulariser(policy, points, weight))``.
-
-    Why fixed points and not the trajectories: ``R(p)`` is a function of ``p`` alone, so its
-    gradient is exact (JAX) and the same for every gradient method, it leaves the closed-loop
-    ODE and its costate untouched, and it costs ``M`` policy evaluations. A penalty along the
-    trajectories would need ``K`` in the running cost (it is not an argument of ``L``) and
-    would reward a controller for steering the state to where the gains are small, which
-    is not the loop-structure question. Choose points that cover where the loop operates;
-    a gain the penalty keeps far from 0 over all of them is a loop the task needs.
-
-    ``policy`` is the template whose flat parameter layout ``p`` follows
-    (:func:`ctpg.model.policies.from_flat`); it must be the problem's policy.
-    """
-
-    policy: Any
-    points: Any
-    weight: float
-    scale: Any = None
-    epsilon: float = 1e-4
-    plus: Callable[[Array], Array] | None = None
-
-    def __post_init__(self) -> None:
-        pts = np.atleast_2d(np.asarray(self.points, float))
-        require(pts.ndim == 2 and pts.shape[0] >= 1 and np.all(np.isfinite(pts)), StructureError,
-                "L1OutputRegulariser", "points", "must be a finite (M, n_inputs) array with M >= 1", np.shape(self.points))
-        object.__setattr__(self, "points", pts)
-        owner = "L1OutputRegulariser"
-        require(np.isfinite(self.weight) and self.weight >= 0, StructureError, owner, "weight", "must be >= 0", self.weight)
-        require(np.isfinite(self.epsilon) and self.epsilon > 0, StructureError, owner, "epsilon", "must be > 0", self.epsilon)
-        if self.scale is not None:
-            sc = np.asarray(self.scale, float)
-            require(sc.ndim == 1 and np.all(sc > 0), StructureError, "L1OutputRegulariser", "scale", "must be positive, one per gain",
-                    self.scale)
-            object.__setattr__(self, "scale", sc)
-
-    def gains(self, p: Array) -> Array:
-        """``K(v_m; p)`` at every point: ``(M, n_gains)``."""
-        from ctpg.model.policies import from_flat
-
-        pol = from_flat(self.policy, p)
-        return jax.vmap(pol)(jnp.asarray(self.points, p.dtype))
-
-    def __call__(self, p: Array) -> Array:
-        K = self.gains(p)
-        eps = jnp.asarray(self.epsilon, p.dtype)
-        a = jnp.sqrt(K**2 + eps**2) - eps
-        if self.scale is not None:
-            a = a / jnp.asarray(self.scale, p.dtype)
-        R = self.weight * jnp.mean(jnp.sum(a, axis=1))
-        return R if self.plus is None else R + self.plus(p)
 
 
 # --------------------------------------------------------- composite adaptive

@@ -15,7 +15,10 @@ and the gradient is (eq. (7))
     \\frac{dJ}{dp} = \\frac{dR}{dp} + \\int_{t_0}^{t_f} \\big(L_p + \\lambda^T F_p\\big)\\,dt.
 
 Both products ``lambda^T F_s + L_s`` and ``lambda^T F_p + L_p`` come from one
-``jax.vjp`` of ``(F, L)`` with cotangent ``(lambda, 1)``. Every backward pass also returns
+``jax.vjp`` of ``(F, L)`` with cotangent ``(lambda, 1)``. Every pass takes one scenario's
+:class:`Backward` (the problem at ``(p, r, theta)``, where the pass starts, its tolerances and
+the terminal weight), which also holds what the passes share: the products, ``lambda(t_f)``,
+the diffrax backward solve and the Gauss-Legendre rule on one step. Every backward pass also returns
 ``lambda(t_0) = dJ/ds_0``, the derivative of the cost in the initial state (the costate's
 meaning); with the reference and plant parameters appended to ``p`` the same integral gives
 their derivatives (:meth:`ctpg.solve.gradients.AbstractGradientMethod.scenario_value_and_grad`).
@@ -54,6 +57,7 @@ not an ODE': faster ODE adjoints via seminorms", ICML 2021.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any
 
@@ -84,39 +88,80 @@ def terminal_costate(problem: Problem, sf: Array, r: Array, weight: Array = 1.0)
     return weight * jax.grad(problem.terminal)(sf, r)
 
 
-def _backward_solve(
-    problem: Problem,
-    field: Callable[[Array, object, object], object],
-    w_f: object,
-    t_start: Array,
-    rtol: float,
-    atol: float,
-    norm: Callable[[object], Array],
-    dense: bool = False,
-) -> dfx.Solution:
-    """Integrate ``w' = field(t, w)`` from ``t_start`` down to ``t_0``."""
-    dtype = jax.tree_util.tree_leaves(w_f)[0].dtype
-    return dfx.diffeqsolve(
-        dfx.ODETerm(field),
-        problem.solver.solver,
-        jnp.asarray(t_start, dtype),
-        jnp.asarray(problem.t_span[0], dtype),
-        None,
-        w_f,
-        stepsize_controller=controller(problem, dtype, rtol, atol, norm),
-        saveat=dfx.SaveAt(t1=True, dense=dense),
-        max_steps=problem.solver.max_steps,
-        throw=False,
-    )
+# 3-point Gauss-Legendre rule on [0, 1]: exact for polynomials of degree <= 5.
+_GL_NODES = (0.5 - 0.1 * 15**0.5, 0.5, 0.5 + 0.1 * 15**0.5)
+_GL_WEIGHTS = (5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Backward:
+    """One scenario's backward pass: what every pass of this module takes, and the pieces they share.
+
+    ``problem`` at the parameters ``p`` (or, for the derivatives in the scenario, the view of
+    :class:`ctpg.solve.gradients.AbstractAdjointMethod` whose ``p`` is ``[p; r; theta]``), the
+    scenario's reference ``r`` and plant parameters ``theta``; ``t_start``: ``t_f``, or the
+    cut-off time of a scenario stopped early (``t_start == t_0``: no backward pass);
+    ``rtol``/``atol``: the backward solve's error control; ``phi_weight``: the weight of ``phi``
+    in ``lambda(t_f)`` (0 for a solve that stopped early).
+
+    Why one object: every pass integrates the same costate equation (eq. (6)) and the same
+    integrand of eq. (7) from the same terminal costate, so the products, ``lambda(t_f)``, the
+    diffrax solve and the Gauss-Legendre rule are written once, here; the passes differ only in
+    how they step and where they take ``s(t)`` from. A plain (static) Python object: it is built
+    and used inside one traced function, never passed through a JAX transformation.
+    """
+
+    problem: Problem
+    p: Array
+    r: Array
+    theta: Array
+    t_start: Array
+    rtol: float
+    atol: float
+    phi_weight: Array = 1.0
+
+    def products(self, t: Array, s: Array, lam: Array) -> tuple[Array, Array, Array]:
+        """``(F, lambda^T F_s + L_s, lambda^T F_p + L_p)`` at ``(t, s)``: eq. (6)'s and eq. (7)'s
+        right-hand sides from one ``jax.vjp`` (:func:`adjoint_products`)."""
+        return adjoint_products(self.problem, t, s, self.p, self.r, self.theta, lam)
+
+    def lam_f(self, sf: Array) -> Array:
+        """``lambda(t_f) = phi_weight phi_s^T`` at the final closed-loop state ``sf`` (eq. (6))."""
+        return terminal_costate(self.problem, sf, self.r, self.phi_weight)
+
+    def solve(self, field: Callable[[Array, object, object], object], w_f: object, norm: Callable[[object], Array],
+              dense: bool = False) -> dfx.Solution:
+        """Integrate ``w' = field(t, w)`` from ``t_start`` down to ``t_0`` with diffrax (the forward
+        solver's method, the backward tolerances, error norm ``norm``)."""
+        problem = self.problem
+        dtype = jax.tree_util.tree_leaves(w_f)[0].dtype
+        return dfx.diffeqsolve(
+            dfx.ODETerm(field),
+            problem.solver.solver,
+            jnp.asarray(self.t_start, dtype),
+            jnp.asarray(problem.t_span[0], dtype),
+            None,
+            w_f,
+            stepsize_controller=controller(problem, dtype, self.rtol, self.atol, norm),
+            saveat=dfx.SaveAt(t1=True, dense=dense),
+            max_steps=problem.solver.max_steps,
+            throw=False,
+        )
+
+    def gauss_legendre(self, t_a: Array, t_b: Array, state_at: Callable[[Array], Array], costate_at: Callable[[Array], Array]) -> Array:
+        """``int_{t_b}^{t_a} (L_p + lambda^T F_p) dt`` (eq. (7)'s integrand) on one step by 3-point
+        Gauss-Legendre, with ``s = state_at(t)`` and ``lambda = costate_at(t)``."""
+        h = t_a - t_b
+        total = jnp.zeros_like(self.p)
+        for c, w in zip(_GL_NODES, _GL_WEIGHTS):
+            t = t_a - c * h
+            _, _, gp = self.products(t, state_at(t), costate_at(t))
+            total = total + (w * h) * gp
+        return total
 
 
 def _stats(sol: dfx.Solution) -> tuple[Array, Array]:
     return sol.stats["num_accepted_steps"], sol.stats["num_rejected_steps"]
-
-
-# 3-point Gauss-Legendre rule on [0, 1]: exact for polynomials of degree <= 5.
-_GL_NODES = (0.5 - 0.1 * 15**0.5, 0.5, 0.5 + 0.1 * 15**0.5)
-_GL_WEIGHTS = (5.0 / 18.0, 8.0 / 18.0, 5.0 / 18.0)
 
 
 def _interval(interp: dfx.DenseInterpolation, t: Array) -> Array:
@@ -141,47 +186,36 @@ def dense_state(sol: dfx.Solution, t: Array) -> Array:
     return _local_evaluate(interp, _interval(interp, t), t)
 
 
-def _gauss_legendre(
-    problem: Problem,
-    p: Array,
-    r: Array,
-    theta: Array,
-    t_a: Array,
-    t_b: Array,
-    state_at: Callable[[Array], Array],
-    costate_at: Callable[[Array], Array],
-) -> Array:
-    """``int_{t_b}^{t_a} (L_p + lambda^T F_p) dt`` on one step by 3-point Gauss-Legendre,
-    with ``s = state_at(t)`` and ``lambda = costate_at(t)``."""
-    h = t_a - t_b
-    total = jnp.zeros_like(p)
-    for c, w in zip(_GL_NODES, _GL_WEIGHTS):
-        t = t_a - c * h
-        _, _, gp = adjoint_products(problem, t, state_at(t), p, r, theta, costate_at(t))
-        total = total + (w * h) * gp
-    return total
+def _closed_loop_state(b: Backward, fwd: dfx.Solution) -> Callable[[Array], Array]:
+    """``t -> s(t) = [x; x_c](t)`` from the forward solve's dense interpolant (the running cost's
+    integral, the last entry of the forward state, left out)."""
+    n_s = b.problem.n_s
+    return lambda t: dense_state(fwd, t)[:n_s]
 
 
-def step_quadrature(problem: Problem, fwd: dfx.Solution, bwd: dfx.Solution, p: Array, r: Array, theta: Array) -> Array:
+def _final_costate(b: Backward, fwd: dfx.Solution) -> Array:
+    """``lambda(t_f)`` at the end of the forward solve ``fwd``."""
+    return b.lam_f(fwd.ys[-1][: b.problem.n_s])
+
+
+def step_quadrature(b: Backward, fwd: dfx.Solution, bwd: dfx.Solution) -> Array:
     """``int_{t_0}^{t_f} (L_p + lambda^T F_p) dt`` on the backward solve's own steps.
 
-    On each accepted step ``[b, a]`` of the costate solve, 3-point Gauss-Legendre
+    On each accepted step ``[t_b, t_a]`` of the costate solve, 3-point Gauss-Legendre
     with ``lambda`` from the backward and ``s`` from the forward dense interpolant.
     A loop over the steps (its length differs per scenario; under ``vmap`` it runs
     to the longest).
     """
-    n_s = problem.n_s
+    state_at = _closed_loop_state(b, fwd)
     bi = bwd.interpolation
     ts = bi.ts * bi.direction  # stored in the solve's own (reversed) time
     n_steps = jnp.maximum(bi.ts_size - 1, 0)
 
     def body(k: Array, mu: Array) -> Array:
         # the step runs from ts[k] down to ts[k + 1]
-        return mu + _gauss_legendre(
-            problem, p, r, theta, ts[k], ts[k + 1], lambda t: dense_state(fwd, t)[:n_s], lambda t: _local_evaluate(bi, k, t)
-        )
+        return mu + b.gauss_legendre(ts[k], ts[k + 1], state_at, lambda t: _local_evaluate(bi, k, t))
 
-    return jax.lax.fori_loop(0, n_steps, body, jnp.zeros_like(p))
+    return jax.lax.fori_loop(0, n_steps, body, jnp.zeros_like(b.p))
 
 
 class _BackwardState(eqx.Module):
@@ -199,26 +233,16 @@ class _BackwardState(eqx.Module):
     failed: Array
 
 
-def forward_grid_backward(
-    problem: Problem,
-    fwd: dfx.Solution,
-    p: Array,
-    r: Array,
-    theta: Array,
-    t_start: Array,
-    rtol: float,
-    atol: float,
-    phi_weight: Array = 1.0,
-) -> tuple[Array, Array, Array, tuple[Array, Array]]:
+def forward_grid_backward(b: Backward, fwd: dfx.Solution) -> tuple[Array, Array, Array, tuple[Array, Array]]:
     """Algorithm 1's backward pass, stepping on the forward solve's own step grid.
 
-    The costate ``lambda' = -(F_s^T lambda + L_s^T)`` is integrated backwards
+    The costate ``lambda' = -(F_s^T lambda + L_s^T)`` (eq. (6)) is integrated backwards
     with the forward solver's Runge-Kutta method (diffrax's single-step API,
     ``solver.step``), in ``tau = -t``, under the costate's own error control
     (``rtol``/``atol``, diffrax's ``PIDController``), with the forward grid points
     as breakpoints: a step never crosses one, and a forward step whose length
     the controller accepts is taken whole (else in equal parts no longer than the
-    controller's proposal). On every accepted (sub)step ``mu`` gets 3-point
+    controller's proposal). On every accepted (sub)step ``mu`` (eq. (7)) gets 3-point
     Gauss-Legendre with ``lambda`` from the step's dense output and ``s`` from the
     forward interpolant of step ``k``.
 
@@ -231,24 +255,26 @@ def forward_grid_backward(
     schedule, where the forward solve takes no finer steps).
 
     Returns ``(int (L_p + lambda^T F_p) dt, lambda(t_0), ok, (accepted, rejected))``.
-    ``t_start`` is ``t_f`` or the cut-off time of a scenario stopped early (both
+    ``b.t_start`` is ``t_f`` or the cut-off time of a scenario stopped early (both
     the end of the forward grid); ``t_start == t_0`` means no backward pass.
     """
+    problem, p = b.problem, b.p
     n_s = problem.n_s
     fi = fwd.interpolation
     taus = -fi.ts  # tau = -t: increasing along the backward pass
-    n = jnp.where(t_start > problem.t_span[0], jnp.maximum(fi.ts_size - 1, 0), 0)
+    n = jnp.where(b.t_start > problem.t_span[0], jnp.maximum(fi.ts_size - 1, 0), 0)
     solver = problem.solver.solver
-    step_control = controller(problem, p.dtype, rtol, atol)
+    step_control = controller(problem, p.dtype, b.rtol, b.atol)
+    state_on_step = lambda k, t: _local_evaluate(fi, k, t)[:n_s]  # s(t) on forward step k: no search
 
     def field(tau: Array, lam: Array, k: Array) -> Array:
         t = -tau
-        _, gs, _ = adjoint_products(problem, t, _local_evaluate(fi, k, t)[:n_s], p, r, theta, lam)
+        _, gs, _ = b.products(t, state_on_step(k, t), lam)
         return gs  # d lambda / d tau = -d lambda / dt
 
     term = dfx.ODETerm(field)
     error_order = solver.error_order(term)
-    lam_f = terminal_costate(problem, fwd.ys[-1][:n_s], r, phi_weight)
+    lam_f = _final_costate(b, fwd)
     k_last = jnp.maximum(n - 1, 0)
     tau0, tau1 = taus[k_last + 1], taus[k_last]
     solver_state = solver.init(term, tau0, tau1, lam_f, k_last)
@@ -269,9 +295,7 @@ def forward_grid_backward(
             tau, tau_next, lam, lam_c, k, lam_err, error_order, c.control_state
         )
         local = solver.interpolation_cls(t0=tau, t1=tau_next, **info)
-        dmu = _gauss_legendre(
-            problem, p, r, theta, -tau, -tau_next, lambda t: _local_evaluate(fi, k, t)[:n_s], lambda t: local.evaluate(-t)
-        )
+        dmu = b.gauss_legendre(-tau, -tau_next, lambda t: state_on_step(k, t), lambda t: local.evaluate(-t))
         landed = keep & (tau_next == tau_end)
         k_new = jnp.where(landed, k - 1, k)
         keep_ = lambda new, old: jnp.where(keep, new, old)
@@ -298,103 +322,69 @@ def forward_grid_backward(
     return out.mu, out.lam, ok, (out.accepted, out.rejected)
 
 
-def interpolating_backward(
-    problem: Problem,
-    fwd: dfx.Solution,
-    p: Array,
-    r: Array,
-    theta: Array,
-    t_start: Array,
-    rtol: float,
-    atol: float,
-    mu: str = "steps",
-    phi_weight: Array = 1.0,
-) -> tuple[Array, Array, Array, tuple[Array, Array]]:
-    """Algorithm 1's backward pass on the dense forward solution ``fwd``.
+def interpolating_backward(b: Backward, fwd: dfx.Solution, mu: str = "steps") -> tuple[Array, Array, Array, tuple[Array, Array]]:
+    """Algorithm 1's backward pass on the dense forward solution ``fwd``, free adaptive steps.
 
-    Returns ``(int (L_p + lambda^T F_p) dt, lambda(t_0), ok, (accepted, rejected))``.
-    ``mu="steps"``: ``lambda`` solved (dense), ``mu`` by :func:`step_quadrature`;
-    ``mu="ode"``: ``w = [lambda; mu]`` solved together.
+    Returns ``(int (L_p + lambda^T F_p) dt, lambda(t_0), ok, (accepted, rejected))`` (eqs. (6), (7)).
+    ``mu="steps"``: ``lambda`` solved (dense, :func:`costate_backward`), ``mu`` by
+    :func:`step_quadrature`; ``mu="ode"``: ``w = [lambda; mu]`` solved together, ``mu`` out of
+    the error norm (so both take the same steps).
     """
-    n_s = problem.n_s
     if mu == "steps":
-        bwd = costate_backward(problem, fwd, p, r, theta, t_start, rtol, atol, phi_weight)
-        return step_quadrature(problem, fwd, bwd, p, r, theta), bwd.ys[-1], succeeded(bwd), _stats(bwd)
+        bwd = costate_backward(b, fwd)
+        return step_quadrature(b, fwd, bwd), bwd.ys[-1], succeeded(bwd), _stats(bwd)
     # mu == "ode" (the values are checked by ctpg.solve.gradients.Interpolating)
+    state_at = _closed_loop_state(b, fwd)
 
     def field(t: Array, w: tuple[Array, Array], args: object) -> tuple[Array, Array]:
         lam, _ = w
-        s = dense_state(fwd, t)[:n_s]  # one interpolant evaluation per stage
-        _, gs, gp = adjoint_products(problem, t, s, p, r, theta, lam)
+        _, gs, gp = b.products(t, state_at(t), lam)  # one interpolant evaluation per stage
         return -gs, -gp
 
-    sf = fwd.ys[-1][:n_s]
-    w_f = (terminal_costate(problem, sf, r, phi_weight), jnp.zeros_like(p))
-    sol = _backward_solve(problem, field, w_f, t_start, rtol, atol, norm=lambda w: optx.rms_norm(w[0]))
+    sol = b.solve(field, (_final_costate(b, fwd), jnp.zeros_like(b.p)), norm=lambda w: optx.rms_norm(w[0]))
     return sol.ys[1][-1], sol.ys[0][-1], succeeded(sol), _stats(sol)
 
 
-def costate_backward(
-    problem: Problem, fwd: dfx.Solution, p: Array, r: Array, theta: Array, t_start: Array, rtol: float, atol: float,
-    phi_weight: Array = 1.0,
-) -> dfx.Solution:
-    """``lambda(t)`` alone, backwards on the dense forward solution, with dense output."""
-    n_s = problem.n_s
+def costate_backward(b: Backward, fwd: dfx.Solution) -> dfx.Solution:
+    """``lambda(t)`` alone (eq. (6)), backwards on the dense forward solution, with dense output."""
+    state_at = _closed_loop_state(b, fwd)
 
     def field(t: Array, lam: Array, args: object) -> Array:
-        s = dense_state(fwd, t)[:n_s]
-        _, gs, _ = adjoint_products(problem, t, s, p, r, theta, lam)
+        _, gs, _ = b.products(t, state_at(t), lam)
         return -gs
 
-    lam_f = terminal_costate(problem, fwd.ys[-1][:n_s], r, phi_weight)
-    return _backward_solve(problem, field, lam_f, t_start, rtol, atol, norm=optx.rms_norm, dense=True)
+    return b.solve(field, _final_costate(b, fwd), norm=optx.rms_norm, dense=True)
 
 
-def gradient_quadrature(
-    problem: Problem,
-    fwd: dfx.Solution,
-    bwd: dfx.Solution,
-    p: Array,
-    r: Array,
-    theta: Array,
-    t_start: Array,
-    rtol: float,
-    atol: float,
-) -> tuple[Array, Array, tuple[Array, Array]]:
-    """``int_{t_0}^{t_f} (L_p + lambda^T F_p) dt`` over the two dense solutions.
+def gradient_quadrature(b: Backward, fwd: dfx.Solution, bwd: dfx.Solution) -> tuple[Array, Array, tuple[Array, Array]]:
+    """``int_{t_0}^{t_f} (L_p + lambda^T F_p) dt`` (eq. (7)) over the two dense solutions.
 
     An adaptive quadrature: ``mu' = -(L_p + lambda^T F_p)`` whose right-hand side
     does not depend on ``mu``, integrated with error control on ``mu``.
     """
-    n_s = problem.n_s
+    state_at = _closed_loop_state(b, fwd)
 
     def field(t: Array, mu: Array, args: object) -> Array:
-        s = dense_state(fwd, t)[:n_s]
-        lam = dense_state(bwd, t)
-        _, _, gp = adjoint_products(problem, t, s, p, r, theta, lam)
+        s = state_at(t)
+        _, _, gp = b.products(t, s, dense_state(bwd, t))
         return -gp
 
-    sol = _backward_solve(problem, field, jnp.zeros_like(p), t_start, rtol, atol, norm=optx.rms_norm)
+    sol = b.solve(field, jnp.zeros_like(b.p), norm=optx.rms_norm)
     return sol.ys[-1], succeeded(sol), _stats(sol)
 
 
-def backsolve_backward(
-    problem: Problem, sf: Array, p: Array, r: Array, theta: Array, t_start: Array, rtol: float, atol: float,
-    phi_weight: Array = 1.0,
-) -> tuple[Array, Array, Array, Array, tuple[Array, Array]]:
+def backsolve_backward(b: Backward, sf: Array) -> tuple[Array, Array, Array, Array, tuple[Array, Array]]:
     """Backsolve adjoint: ``w = [s; lambda; mu]`` from ``[s(t_f); phi_s; 0]`` down to ``t_0``.
 
-    ``s' = F``, ``lambda' = -(lambda^T F_s + L_s)``, ``mu' = -(lambda^T F_p + L_p)``;
-    error control on ``s`` and ``lambda``. Returns ``(mu(t_0), lambda(t_0), s_back(t_0), ok, stats)``.
+    ``s' = F``, ``lambda' = -(lambda^T F_s + L_s)`` (eq. (6)), ``mu' = -(lambda^T F_p + L_p)``
+    (eq. (7)); error control on ``s`` and ``lambda``. Returns ``(mu(t_0), lambda(t_0),
+    s_back(t_0), ok, stats)``.
     """
 
     def field(t: Array, w: tuple[Array, Array, Array], args: object) -> tuple[Array, Array, Array]:
         s, lam, _ = w
-        ds, gs, gp = adjoint_products(problem, t, s, p, r, theta, lam)
+        ds, gs, gp = b.products(t, s, lam)
         return ds, -gs, -gp
 
-    w_f = (sf, terminal_costate(problem, sf, r, phi_weight), jnp.zeros_like(p))
-    sol = _backward_solve(
-        problem, field, w_f, t_start, rtol, atol, norm=lambda w: optx.rms_norm((w[0], w[1]))
-    )
+    sol = b.solve(field, (sf, b.lam_f(sf), jnp.zeros_like(b.p)), norm=lambda w: optx.rms_norm((w[0], w[1])))
     return sol.ys[2][-1], sol.ys[1][-1], sol.ys[0][-1], succeeded(sol), _stats(sol)

@@ -44,6 +44,7 @@ import jax.numpy as jnp
 from ctpg.model.checks import require
 from ctpg.model.problem import Problem
 from ctpg.solve.costate import (
+    Backward,
     backsolve_backward,
     costate_backward,
     forward_grid_backward,
@@ -101,14 +102,23 @@ class AbstractGradientMethod(eqx.Module):
 GradientMethod = AbstractGradientMethod  # the name used in signatures and reports
 
 
-def _tolerances(problem: Problem, rtol: float | None, atol: float | None) -> tuple[float, float]:
-    return (problem.solver.rtol if rtol is None else rtol, problem.solver.atol if atol is None else atol)
+#: What :meth:`AbstractAdjointMethod.backward` returns: ``(int (L_p + lambda^T F_p) dt, lambda(t_0), ok,
+#: (accepted, rejected), x0_error or None)``.
+BackwardResult = tuple[Array, Array, Array, tuple[Array, Array], Array | None]
 
 
 class AbstractAdjointMethod(AbstractGradientMethod):
-    """A continuous adjoint: a backward solve with its own tolerances ``rtol``/``atol``
-    (``None``: the problem's), after the problem's adaptive forward solve."""
+    """A continuous adjoint (eqs. (6), (7)): a backward solve with its own tolerances ``rtol``/``atol``
+    (``None``: the problem's), after the problem's adaptive forward solve.
 
+    What every adjoint shares is here, once: the forward solve, where the backward pass starts, the
+    one scenario's :class:`ctpg.solve.costate.Backward` it is handed, the failure status and the
+    derivatives in the scenario. A concrete adjoint says only whether it needs the dense forward
+    solution and what its :meth:`backward` integrates. All of them run per scenario without
+    reverse mode through diffrax's loop, so the ensemble may shard them (``shardable``).
+    """
+
+    shardable: ClassVar[bool] = True
     #: Whether the backward pass needs the forward solve's dense output.
     dense_forward: eqx.AbstractClassVar[bool]
     rtol: float | None = eqx.field(default=None, static=True)
@@ -123,17 +133,18 @@ class AbstractAdjointMethod(AbstractGradientMethod):
         return solve_forward(problem, p, x0, r, theta, dense=dense)
 
     @abc.abstractmethod
-    def backward(self, problem: Problem, fwd: dfx.Solution, p: Array, x0: Array, r: Array, theta: Array, t_start: Array,
-                 phi_weight: Array) -> tuple[Array, Array, Array, tuple[Array, Array], Array | None]:
-        """The backward pass from ``t_start``: ``(int (L_p + lambda^T F_p) dt, lambda(t_0), ok,
-        (accepted, rejected), x0_error or None)`` (:mod:`ctpg.solve.costate`)."""
+    def backward(self, b: Backward, fwd: dfx.Solution, x0: Array) -> BackwardResult:
+        """The backward pass of one scenario from ``b.t_start`` after the forward solve ``fwd``
+        (initial state ``x0``): a :data:`BackwardResult` (:mod:`ctpg.solve.costate`)."""
 
     def _solve(self, problem: Problem, p: Array, x0: Array, r: Array, theta: Array, backward_problem: Any, q: Array
                ) -> tuple[Array, Array, Array, dfx.Solution, Array, tuple[Array, Array], Array | None, Array]:
         fwd = self.forward(problem, p, x0, r, theta, dense=self.dense_forward)
         J, status = final_cost(problem, fwd, r), status_of(fwd)
         t_start, phi_w = _backward_start(problem, status, fwd, p.dtype)
-        g, lam0, ok, stats, err = self.backward(backward_problem, fwd, q, x0, r, theta, t_start, phi_w)
+        rtol = problem.solver.rtol if self.rtol is None else self.rtol
+        atol = problem.solver.atol if self.atol is None else self.atol
+        g, lam0, ok, stats, err = self.backward(Backward(backward_problem, q, r, theta, t_start, rtol, atol, phi_w), fwd, x0)
         if err is not None:
             err = jnp.where(status == OK, err, jnp.zeros_like(err))
         status = jnp.where((status == OK) & ~ok, BACKWARD_FAILED, status)
@@ -238,7 +249,6 @@ class Interpolating(AbstractAdjointMethod):
     """
 
     name: ClassVar[str] = "interpolating"
-    shardable: ClassVar[bool] = True
     dense_forward: ClassVar[bool] = True
     mu: str = eqx.field(default="steps", static=True)
     grid: str = eqx.field(default="forward", static=True)
@@ -249,14 +259,9 @@ class Interpolating(AbstractAdjointMethod):
         require(self.grid == "adaptive" or self.mu == "steps", ValueError, "Interpolating", "mu",
                 "'ode' applies to grid='adaptive' only", self.mu)
 
-    def backward(self, problem: Problem, fwd: dfx.Solution, p: Array, x0: Array, r: Array, theta: Array, t_start: Array,
-                 phi_weight: Array) -> tuple[Array, Array, Array, tuple[Array, Array], Array | None]:
-        tol = _tolerances(problem, self.rtol, self.atol)
-        if self.grid == "forward":
-            g, lam0, ok, stats = forward_grid_backward(problem, fwd, p, r, theta, t_start, *tol, phi_weight=phi_weight)
-        else:
-            g, lam0, ok, stats = interpolating_backward(problem, fwd, p, r, theta, t_start, *tol, mu=self.mu, phi_weight=phi_weight)
-        return g, lam0, ok, stats, None
+    def backward(self, b: Backward, fwd: dfx.Solution, x0: Array) -> BackwardResult:
+        passed = forward_grid_backward(b, fwd) if self.grid == "forward" else interpolating_backward(b, fwd, mu=self.mu)
+        return (*passed, None)
 
 
 class Quadrature(AbstractAdjointMethod):
@@ -264,14 +269,11 @@ class Quadrature(AbstractAdjointMethod):
     as a separate adaptive quadrature."""
 
     name: ClassVar[str] = "quadrature"
-    shardable: ClassVar[bool] = True
     dense_forward: ClassVar[bool] = True
 
-    def backward(self, problem: Problem, fwd: dfx.Solution, p: Array, x0: Array, r: Array, theta: Array, t_start: Array,
-                 phi_weight: Array) -> tuple[Array, Array, Array, tuple[Array, Array], Array | None]:
-        tol = _tolerances(problem, self.rtol, self.atol)
-        bwd = costate_backward(problem, fwd, p, r, theta, t_start, *tol, phi_weight=phi_weight)
-        g, ok_q, (acc_q, rej_q) = gradient_quadrature(problem, fwd, bwd, p, r, theta, t_start, *tol)
+    def backward(self, b: Backward, fwd: dfx.Solution, x0: Array) -> BackwardResult:
+        bwd = costate_backward(b, fwd)
+        g, ok_q, (acc_q, rej_q) = gradient_quadrature(b, fwd, bwd)
         stats = (bwd.stats["num_accepted_steps"] + acc_q, bwd.stats["num_rejected_steps"] + rej_q)
         return g, bwd.ys[-1], succeeded(bwd) & ok_q, stats, None
 
@@ -284,15 +286,11 @@ class Backsolve(AbstractAdjointMethod):
     """
 
     name: ClassVar[str] = "backsolve"
-    shardable: ClassVar[bool] = True
     dense_forward: ClassVar[bool] = False
 
-    def backward(self, problem: Problem, fwd: dfx.Solution, p: Array, x0: Array, r: Array, theta: Array, t_start: Array,
-                 phi_weight: Array) -> tuple[Array, Array, Array, tuple[Array, Array], Array | None]:
-        s0 = problem.s0(x0, r)
-        g, lam0, s_back, ok, stats = backsolve_backward(
-            problem, fwd.ys[-1][: problem.n_s], p, r, theta, t_start, *_tolerances(problem, self.rtol, self.atol),
-            phi_weight=phi_weight)
+    def backward(self, b: Backward, fwd: dfx.Solution, x0: Array) -> BackwardResult:
+        s0 = b.problem.s0(x0, b.r)
+        g, lam0, s_back, ok, stats = backsolve_backward(b, fwd.ys[-1][: b.problem.n_s])
         err = jnp.max(jnp.abs(s_back - s0)) / jnp.maximum(1.0, jnp.max(jnp.abs(s0)))
         return g, lam0, ok, stats, err
 
