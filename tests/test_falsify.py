@@ -11,6 +11,7 @@ import scipy.optimize as so
 
 from ctpg.signoff.falsify import _Evaluator, falsify, sample_search
 from ctpg.signoff.montecarlo import ValidationError
+from ctpg.signoff.space import SearchSpace
 from ctpg.solve.gradients import Interpolating
 from ctpg.systems.linear import resonance_cost, resonance_problem
 from ctpg.systems.pendulum import pendulum_problem
@@ -76,7 +77,7 @@ def test_the_gradient_in_labels_goes_through_the_scenario_set_s_build():
     rng = np.random.default_rng(1)
     p = np.asarray(prob.p0) + 0.3 * rng.standard_normal(prob.n_params)
     bounds = {"theta0": (-0.5, 0.5), "theta_ref": (0.3, 1.0), "mass_scale": (0.8, 1.2)}
-    ev = _Evaluator(prob, p, list(bounds), bounds, Interpolating(), 100)
+    ev = _Evaluator(prob, p, SearchSpace.of(prob, bounds, "falsify.ranges"), Interpolating(), 100)
     u = np.array([0.3, 0.6, 0.7])
     _, g = ev.cost_and_grad(u, 100)
     fd = []

@@ -8,8 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from ctpg.cli.replay import Replay
 from ctpg.reporting.validation import write_validation
 from ctpg.signoff import montecarlo as val
+from ctpg.signoff.space import scenarios_at
 from ctpg.solve.forward import LEFT_VALID_REGION, OK
 from ctpg.systems.linear import lqr_problem
 from ctpg.systems.pendulum import pendulum_problem
@@ -66,7 +68,7 @@ def test_training_grid_at_nominal_parameters_reproduces_the_training_costs(pendu
     from ctpg.solve.ensemble import Ensemble
 
     train = Ensemble(pendulum).cost(pendulum.p0).per_scenario
-    grid = val.scenarios_at(pendulum, {k: v for k, v in pendulum.scenarios.labels.items()})
+    grid = scenarios_at(pendulum, {k: v for k, v in pendulum.scenarios.labels.items()})
     np.testing.assert_array_equal(grid.x0, pendulum.scenarios.x0)
     res = val.simulate(pendulum, pendulum.p0, grid, settings)
     np.testing.assert_allclose(res.cost, np.asarray(train.cost), rtol=1e-12, atol=0)
@@ -98,7 +100,7 @@ def test_a_diverging_sample_is_counted_not_a_crash(tmp_path):
     prob = lqr_problem(np.array([[2.0]]), np.array([[1.0]]), np.eye(1), np.eye(1), np.eye(1), np.zeros((1, 1)),
                        np.array([[1e-3]]), T=10.0, rtol=1e-5, atol=1e-8)  # x = x0 e^{2t}: leaves |x| < 1e6 for x0 > 2.1e-3
     st = val.ValidationSettings(ranges={"x[0]": [0.0, 0.01]}, chunk=8)
-    ctrl = val.Controller("open loop", prob, np.zeros(1), val.Replay("linear", params="p.npy"))
+    ctrl = val.Controller("open loop", prob, np.zeros(1), Replay("linear", params="p.npy"))
     v = val.validate([ctrl], st, 12, 0)
     write_validation(v, tmp_path, n_histories=0)  # worst histories: docs run only
     (s,) = v.summaries
@@ -199,7 +201,7 @@ def test_a_stream_longer_than_what_is_kept_counts_every_sample_exactly(tmp_path)
 
     prob = lqr_problem(np.array([[2.0]]), np.array([[1.0]]), np.eye(1), np.eye(1), np.eye(1), np.zeros((1, 1)),
                        np.array([[1e-3]]), T=10.0, rtol=1e-5, atol=1e-8)
-    ctrl = val.Controller("open loop", prob, np.zeros(1), val.Replay("linear", params="p.npy"))
+    ctrl = val.Controller("open loop", prob, np.zeros(1), Replay("linear", params="p.npy"))
     everything = val.ValidationSettings(ranges={"x[0]": [0.0, 0.01]}, chunk=8, worst=4)
     full = val.validate([ctrl], everything, 40, 0)
     write_validation(full, tmp_path / "full", n_histories=0, figures_on=False)

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from ctpg.cli import interrupts
+from ctpg.cli.replay import Replay
 from ctpg.errors import UsageError
 from ctpg.model.checks import ConfigError, invalid, section_from_dict
 from ctpg.model.policies import Constant
@@ -45,7 +46,6 @@ from ctpg.signoff.margins import Case, analyse_cases
 from ctpg.signoff.montecarlo import (
     STEP_METRICS,
     Controller,
-    Replay,
     ValidationError,
     ValidationSettings,
     default_settings,
@@ -274,7 +274,7 @@ def simulate_job(cfg: ExperimentConfig, *, gains: tuple[float, ...] | None = Non
     ``scenario`` picks scenarios by their labels (all that match; a point off the grid
     when every label is given); a point that also names plant states or references (e.g. the
     missile's ``alpha``, as ``ctpg validate`` replays print) is built as validation builds its
-    samples (:func:`ctpg.signoff.montecarlo.scenarios_at`). ``plant_params`` sets plant parameters in
+    samples (:func:`ctpg.signoff.space.scenarios_at`). ``plant_params`` sets plant parameters in
     every scenario.
     """
     from ctpg.model.policies import Constant
@@ -288,7 +288,7 @@ def simulate_job(cfg: ExperimentConfig, *, gains: tuple[float, ...] | None = Non
     if scenario and not (extra and extra <= {*prob.names.x, *prob.names.r}):
         prob = prob.with_(scenarios=prob.scenarios.select(scenario))
     elif scenario:
-        from ctpg.signoff.montecarlo import scenarios_at
+        from ctpg.signoff.space import scenarios_at
 
         prob = prob.with_(scenarios=scenarios_at(prob, {k: [v] for k, v in scenario.items()}, "--scenario"))
     if plant_params:

@@ -16,8 +16,9 @@ from ctpg.model.scenarios import Scenarios
 from ctpg.reporting import figures as fig
 from ctpg.reporting.files import atomic_write_text
 from ctpg.reporting.text import fmt as _fmt
-from ctpg.signoff.montecarlo import Controller, ControllerSummary, Results, Validation, ValidationSettings, scenarios_at
+from ctpg.signoff.montecarlo import Controller, ControllerSummary, Results, Validation, ValidationSettings
 from ctpg.signoff.simulation import simulate as simulate_histories
+from ctpg.signoff.space import scenarios_at
 from ctpg.solve.results import Status
 
 #: Resolution of the validation figures (thousands of scatter points: kept small for committing).

@@ -46,7 +46,8 @@ import numpy as np
 
 from ctpg.model.checks import require
 from ctpg.model.problem import Problem, ProblemError
-from ctpg.signoff.montecarlo import Replay, ValidationError, ValidationSettings, point_builder, roles
+from ctpg.signoff.montecarlo import ValidationError, ValidationSettings
+from ctpg.signoff.space import SearchSpace
 from ctpg.solve.compiled import compiled
 from ctpg.solve.forward import OK
 from ctpg.solve.gradients import AbstractGradientMethod, Interpolating
@@ -104,20 +105,15 @@ class _Spent(Exception):
 class _Evaluator:
     """Costs (batched) and costs with ``dJ/du`` of scenarios in the unit box, counted."""
 
-    def __init__(self, problem: Problem, p: Any, names: Sequence[str], bounds: Mapping[str, tuple[float, float]],
-                 method: AbstractGradientMethod, budget: int):
+    def __init__(self, problem: Problem, p: Any, space: SearchSpace, method: AbstractGradientMethod, budget: int):
         self.problem = problem.with_varying_theta()
         self.p = jnp.asarray(p, problem.p0.dtype)
-        self.names = list(names)
-        self.lo = np.array([bounds[k][0] for k in names], float)
-        self.width = np.array([bounds[k][1] - bounds[k][0] for k in names], float)
-        self.roles = roles(problem, names, "falsify.ranges")
-        try:
-            for end in (0, 1):
-                problem.parameters.check({k: bounds[k][end] for k in names if self.roles[k][0] == "param"}, "falsify.ranges")
-        except ProblemError as exc:
-            raise ValidationError(str(exc)) from None
-        self.build = point_builder(problem, names, "falsify.ranges")
+        self.space = space
+        self.names = list(space.names)
+        self.lo = np.array([space.bounds[k][0] for k in self.names], float)
+        self.width = np.array([space.bounds[k][1] - space.bounds[k][0] for k in self.names], float)
+        self.roles = space.roles
+        self.build = space.build
         self.nominal = np.asarray(problem.parameters.nominal, float)
         self.budget = budget
         self.costs: list[float] = []
@@ -200,11 +196,16 @@ class _Evaluator:
         return cost, dv * self.width
 
 
-def _bounds(ranges: Mapping[str, Sequence[float]] | ValidationSettings) -> dict[str, tuple[float, float]]:
-    settings = ranges if isinstance(ranges, ValidationSettings) else ValidationSettings(ranges={k: list(v) for k, v in ranges.items()})
-    if not settings.ranges:
-        raise ValidationError("falsify.ranges: no scenario variables to search (give name = [low, high])")
-    return settings.bounds
+def _space(problem: Problem, ranges: Mapping[str, Sequence[float]] | ValidationSettings | SearchSpace) -> SearchSpace:
+    """The search space of ``ranges``: a space as given, a validation model's (``validation.ranges``), or a table's."""
+    if isinstance(ranges, SearchSpace):
+        return ranges
+    if isinstance(ranges, ValidationSettings):
+        return ranges.space(problem)
+    try:
+        return SearchSpace.of(problem, ranges, "falsify.ranges")
+    except ProblemError as exc:
+        raise ValidationError(str(exc)) from None
 
 
 def _check(budget: Any, seed: Any, starts: Any) -> None:
@@ -216,21 +217,25 @@ def _check(budget: Any, seed: Any, starts: Any) -> None:
             "starts", "must be a positive integer", starts)
 
 
-def falsify(problem: Problem, p: Any, *, ranges: Mapping[str, Sequence[float]] | ValidationSettings, budget: int,
-            seed: int = 0, method: AbstractGradientMethod | None = None, starts: int = 4, replay: Replay | None = None,
+def falsify(problem: Problem, p: Any, *, ranges: Mapping[str, Sequence[float]] | ValidationSettings | SearchSpace, budget: int,
+            seed: int = 0, method: AbstractGradientMethod | None = None, starts: int = 4,
+            replay: Callable[[Mapping[str, float], Problem], str] | None = None,
             n_worst: int = 10, on_evaluation: Callable[[int, float], None] | None = None) -> Falsification:
     """Search ``ranges`` for the scenarios of largest cost (failures first) with the adjoint's
     scenario gradient (module docstring).
 
     Arguments:
         problem, p: the closed loop and its policy parameters.
-        ranges: name -> ``(low, high)`` (or a :class:`ctpg.signoff.montecarlo.ValidationSettings`):
-            scenario labels, plant parameters, state and reference entries, as ``ctpg validate``.
+        ranges: the :class:`ctpg.signoff.space.SearchSpace`, or name -> ``(low, high)`` (or a
+            :class:`ctpg.signoff.montecarlo.ValidationSettings`): scenario labels, plant parameters,
+            state and reference entries, as ``ctpg validate``.
         budget: the most single-scenario evaluations (a cost with its gradient is one, a cost alone too).
         seed: the generator of the initial samples.
         method: the gradient method (default :class:`ctpg.solve.gradients.Interpolating`).
         starts: how many local searches, from the best distinct samples.
-        replay: how the command-line tool names the controller (the worst list's ``ctpg simulate`` lines).
+        replay: ``replay(point, problem) -> str``, how a worst scenario is named for replay (the
+            command-line tool's ``ctpg simulate`` line, :class:`ctpg.cli.replay.Replay`); ``point``
+            holds every scenario label at the value the search used.
         n_worst: the length of the worst list.
         on_evaluation: ``(evaluations so far, best cost)`` after each batch or evaluation (progress).
 
@@ -243,9 +248,9 @@ def falsify(problem: Problem, p: Any, *, ranges: Mapping[str, Sequence[float]] |
     import scipy.optimize
 
     _check(budget, seed, starts)
-    bounds = _bounds(ranges)
-    names = list(bounds)
-    ev = _Evaluator(problem, p, names, bounds, method or Interpolating(), budget)
+    space = _space(problem, ranges)
+    names = list(space.names)
+    ev = _Evaluator(problem, p, space, method or Interpolating(), budget)
     n_init = min(budget, max(starts, budget // 4))
     rng = np.random.default_rng(seed)
     ev.costs_of(rng.random((n_init, len(names))))
@@ -274,7 +279,7 @@ def falsify(problem: Problem, p: Any, *, ranges: Mapping[str, Sequence[float]] |
         visited += [u0, best[0]]
         k += 1
         _progress(ev, on_evaluation)
-    return _result(ev, "adjoint", bounds, budget, seed, replay, n_worst, k)
+    return _result(ev, "adjoint", budget, seed, replay, n_worst, k)
 
 
 def _next_start(ev: _Evaluator, visited: Sequence[np.ndarray]) -> np.ndarray | None:
@@ -287,19 +292,20 @@ def _next_start(ev: _Evaluator, visited: Sequence[np.ndarray]) -> np.ndarray | N
     return None
 
 
-def sample_search(problem: Problem, p: Any, *, ranges: Mapping[str, Sequence[float]] | ValidationSettings, budget: int,
-                  seed: int = 0, method: AbstractGradientMethod | None = None, replay: Replay | None = None,
+def sample_search(problem: Problem, p: Any, *, ranges: Mapping[str, Sequence[float]] | ValidationSettings | SearchSpace,
+                  budget: int, seed: int = 0, method: AbstractGradientMethod | None = None,
+                  replay: Callable[[Mapping[str, float], Problem], str] | None = None,
                   n_worst: int = 10, chunk: int = 250, on_evaluation: Callable[[int, float], None] | None = None) -> Falsification:
     """Monte-Carlo search at the same budget: ``budget`` uniform samples of ``ranges`` with the
     generator ``seed``, costs only (the baseline :func:`falsify` is compared with)."""
     _check(budget, seed, 1)
-    bounds = _bounds(ranges)
-    ev = _Evaluator(problem, p, list(bounds), bounds, method or Interpolating(), budget)
-    us = np.random.default_rng(seed).random((budget, len(bounds)))
+    space = _space(problem, ranges)
+    ev = _Evaluator(problem, p, space, method or Interpolating(), budget)
+    us = np.random.default_rng(seed).random((budget, len(space.names)))
     for start in range(0, budget, chunk):
         ev.costs_of(us[start : start + chunk])
         _progress(ev, on_evaluation)
-    return _result(ev, "sampling", bounds, budget, seed, replay, n_worst, 0)
+    return _result(ev, "sampling", budget, seed, replay, n_worst, 0)
 
 
 def _progress(ev: _Evaluator, cb: Callable[[int, float], None] | None) -> None:
@@ -307,14 +313,14 @@ def _progress(ev: _Evaluator, cb: Callable[[int, float], None] | None) -> None:
         cb(len(ev.costs), float(np.max(ev.costs)))
 
 
-def _result(ev: _Evaluator, search: str, bounds: dict[str, tuple[float, float]], budget: int, seed: int,
-            replay: Replay | None, n_worst: int, starts: int) -> Falsification:
+def _result(ev: _Evaluator, search: str, budget: int, seed: int, replay: Callable[[Mapping[str, float], Problem], str] | None, n_worst: int,
+            starts: int) -> Falsification:
     costs, failed = np.asarray(ev.costs, float), ev.failed
+    bounds = dict(ev.space.bounds)
     us = np.asarray(ev.us, float).reshape(len(costs), len(bounds))
     rank = np.lexsort((-np.where(np.isfinite(costs), costs, np.inf), ~failed))  # failures first, then by cost
     worst: list[dict[str, Any]] = []
     kept: list[np.ndarray] = []
-    labels = list(ev.problem.scenarios.labels)
     for i in rank:
         if len(worst) >= n_worst:
             break
@@ -323,7 +329,7 @@ def _result(ev: _Evaluator, search: str, bounds: dict[str, tuple[float, float]],
         kept.append(us[i])
         values = ev.values(us[i])
         worst.append({"values": values, "cost": float(costs[i]), "status": Status(ev.statuses[i]).message,
-                      "replay": replay.command(values, ev.problem.parameters.names, labels) if replay is not None else None})
+                      "replay": replay(ev.space.full_point(values), ev.space.problem) if replay is not None else None})
     trace = np.maximum.accumulate(np.where(np.isfinite(costs), costs, np.inf)) if len(costs) else np.zeros(0)
     points = {k: us[:, j] * ev.width[j] + ev.lo[j] for j, k in enumerate(ev.names)}
     return Falsification(search, bounds, budget, seed, len(costs), worst, trace, costs, failed, points, starts)

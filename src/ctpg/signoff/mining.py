@@ -14,7 +14,8 @@ from ctpg.model.checks import require
 from ctpg.model.problem import Problem
 from ctpg.optimise.mining import AbstractMining
 from ctpg.signoff.falsify import falsify, sample_search
-from ctpg.signoff.montecarlo import ValidationError, default_settings, point_builder, roles
+from ctpg.signoff.montecarlo import ValidationError, default_settings
+from ctpg.signoff.space import SearchSpace, check_ranges
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,12 +41,21 @@ class Mining(AbstractMining):
                     f"must be an integer >= {low}", v)
         require(isinstance(self.spread, int | float) and 0 <= self.spread < 1, ValidationError, "mining", "spread",
                 "must be in [0, 1)", self.spread)
-        for name, rng in self.ranges.items():
-            ok = isinstance(rng, Sequence) and len(rng) == 2 and all(isinstance(x, int | float) for x in rng) and rng[0] < rng[1]
-            require(ok, ValidationError, "mining", f"ranges.{name}", "must be [low, high] with low < high", rng)
+        check_ranges(self.ranges, "mining.ranges")
+
+    def space(self, problem: Problem) -> SearchSpace:
+        """The search space on ``problem``: the ranges (``mining.ranges``) or, without them, the
+        problem's default model, its varying training labels (``validation.ranges``).
+
+        Raises:
+            ValidationError: a name ``problem`` does not know, naming the table it came from.
+        """
+        if self.ranges:
+            return SearchSpace.of(problem, self.ranges, "mining.ranges")
+        return default_settings(problem).space(problem)
 
     def bounds(self, problem: Problem) -> dict[str, tuple[float, float]]:
-        return {k: (float(v[0]), float(v[1])) for k, v in self.ranges.items()} or default_settings(problem).bounds
+        return dict(self.space(problem).bounds)
 
     def check(self, problem: Problem) -> None:
         """Every name of the ranges must be a scenario label, plant parameter, state or reference of ``problem``.
@@ -53,15 +63,16 @@ class Mining(AbstractMining):
         Raises:
             ValidationError: naming ``mining.ranges`` and the unknown name.
         """
-        roles(problem, list(self.bounds(problem)), "mining.ranges")
+        self.space(problem)
 
     def find(self, problem: Problem, p: np.ndarray, round: int) -> list[dict[str, Any]]:
-        bounds = self.bounds(problem)
+        space = self.space(problem)
+        bounds = space.bounds
         seed = self.seed + round
         many = 5 * self.add
-        found = falsify(problem, p, ranges=bounds, budget=self.falsify_budget, seed=seed, n_worst=many).worst
+        found = falsify(problem, p, ranges=space, budget=self.falsify_budget, seed=seed, n_worst=many).worst
         if self.validate_samples:
-            found += sample_search(problem, p, ranges=bounds, budget=self.validate_samples,  # its own generator, not
+            found += sample_search(problem, p, ranges=space, budget=self.validate_samples,  # its own generator, not
                                    seed=self.seed + self.rounds + 1 + round, n_worst=many).worst  # falsify's first samples again
         found.sort(key=lambda w: (w["status"] == "ok", -w["cost"]))
         chosen: list[dict[str, Any]] = []
@@ -74,20 +85,19 @@ class Mining(AbstractMining):
         return rows(problem, [w["values"] for w in chosen], chosen)
 
 
-def rows(problem: Problem, points: Sequence[Mapping[str, float]], seen: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+def rows(problem: Problem, points: Sequence[Mapping[str, float]], seen: Sequence[Mapping[str, Any]],
+         where: str = "mining.ranges") -> list[dict[str, Any]]:
     """Mined rows (:mod:`ctpg.optimise.mining`) of the scenarios at ``points``: a training label a point
     does not name is held where the set's build holds it (its median over the set)."""
     if not points:
         return []
-    names = list(points[0])
-    role_of = roles(problem, names, "mining.ranges")
-    build = point_builder(problem, names, "mining.ranges")
+    space = SearchSpace(problem, {k: (float(pt[k]), float(pt[k])) for pt in points[:1] for k in pt}, where)
     sc = problem.scenarios
     held = {k: float(np.median(v)) for k, v in sc.labels.items()}
     out = []
     for pt, w in zip(points, seen):
-        x0, r = build(pt)
+        x0, r = space.build(pt)
         out.append({"values": dict(pt), "cost": float(w["cost"]), "status": w["status"], "x0": list(x0), "r": list(r),
                     "labels": {k: float(pt.get(k, held[k])) for k in sc.labels},
-                    "params": {k: float(v) for k, v in pt.items() if role_of[k][0] == "param"}})
+                    "params": {k: float(v) for k, v in pt.items() if space.roles[k][0] == "param"}})
     return out

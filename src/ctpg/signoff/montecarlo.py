@@ -20,11 +20,9 @@ are :mod:`ctpg.reporting.validation`):
   command that replays each, and where failures and high costs concentrate (failure rate
   per fifth of each sampled range, Spearman rank correlation of each variable with the cost).
 
-Names in ``ranges`` resolve in this order: a scenario label of the problem's training set
-(passed through the set's ``build``, which makes ``x_0`` and ``r``; labels left out are held
-at the median of their training values), a plant parameter, a plant-state name (sets that
-entry of ``x_0``), a reference name (sets that entry of ``r``). Anything else is an error
-naming the known names. A system may ship its default model (:attr:`ctpg.System.validation`, a dict
+The names in ``ranges`` are those of a :class:`ctpg.signoff.space.SearchSpace` (scenario labels,
+plant parameters, states, references; the labels left out are held at the median of their
+training values). A system may ship its default model (:attr:`ctpg.System.validation`, a dict
 like the ``[validation]`` table; the missile's is in :mod:`ctpg.systems.missile`).
 
 Reference: E. B. Wilson, "Probable inference, the law of succession, and statistical
@@ -35,7 +33,6 @@ from __future__ import annotations
 
 import dataclasses
 import heapq
-import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -49,6 +46,7 @@ from ctpg.model.checks import invalid, require, section_from_dict
 from ctpg.model.problem import Problem
 from ctpg.model.scenarios import Scenarios
 from ctpg.signoff.simulation import save_times, scenario_signals
+from ctpg.signoff.space import SearchSpace, check_ranges, scenarios_at
 from ctpg.signoff.strict_json import finite_or_none
 from ctpg.solve.compiled import compiled
 from ctpg.solve.ensemble import over_devices, split_devices
@@ -90,10 +88,7 @@ class ValidationSettings:
 
     def __post_init__(self) -> None:
         owner = "validation"
-        for name, rng in self.ranges.items():
-            ok = isinstance(rng, Sequence) and len(rng) == 2 and all(isinstance(v, int | float) and math.isfinite(v) for v in rng)
-            require(ok, ValidationError, f"{owner}.ranges", name, "must be [low, high], two finite numbers", rng)
-            require(rng[0] < rng[1], ValidationError, f"{owner}.ranges", name, "is empty: needs low < high", list(rng))
+        check_ranges(self.ranges, f"{owner}.ranges")
         require(self.min_step >= 0, ValidationError, owner, "min_step", "must be >= 0", self.min_step)
         require(0 < self.settle_band < 1, ValidationError, owner, "settle_band", "must lie in (0, 1)", self.settle_band)
         require(self.ss_window > 0, ValidationError, owner, "ss_window", "must be > 0", self.ss_window)
@@ -106,7 +101,17 @@ class ValidationSettings:
 
     @property
     def bounds(self) -> dict[str, tuple[float, float]]:
-        return {k: (float(v[0]), float(v[1])) for k, v in self.ranges.items()}
+        return check_ranges(self.ranges, "validation.ranges")
+
+    def space(self, problem: Problem) -> SearchSpace:
+        """The uncertainty model as the :class:`ctpg.signoff.space.SearchSpace` of ``problem``.
+
+        Raises:
+            ValidationError: no ranges, or a name ``problem`` does not know (naming ``validation.ranges``).
+        """
+        if not self.ranges:
+            raise ValidationError("validation.ranges: no uncertainty model (give [validation.ranges] name = [low, high])")
+        return SearchSpace.of(problem, self.ranges, "validation.ranges")
 
     def merged(self, table: Mapping[str, Any]) -> ValidationSettings:
         """A copy with the keys of ``table`` replaced. A ``ranges`` table replaces the whole
@@ -126,80 +131,12 @@ def default_settings(problem: Problem) -> ValidationSettings:
 
 
 # ----------------------------------------------------------------- sampling
-def roles(problem: Problem, names: Sequence[str], what: str) -> dict[str, tuple[str, int]]:
-    """``name -> (role, index)`` with role ``label``, ``param``, ``x`` or ``r``; unknown names refused."""
-    sc, params = problem.scenarios, problem.parameters.names
-    n_r = sc.r.shape[1]
-    r_names = list(problem.names.r) if len(problem.names.r) == n_r else []
-    out: dict[str, tuple[str, int]] = {}
-    for name in names:
-        if name in params:
-            out[name] = ("param", params.index(name))
-        elif name in sc.labels and sc.build is not None:
-            out[name] = ("label", 0)
-        elif name in problem.names.x:
-            out[name] = ("x", list(problem.names.x).index(name))
-        elif name in r_names:
-            out[name] = ("r", r_names.index(name))
-        else:
-            labels = [k for k in sc.labels if k not in params] if sc.build is not None else []
-            raise ValidationError(
-                f"{what}: unknown name {name!r}; known: scenario labels {labels}, plant parameters {list(params)}, "
-                f"states {list(problem.names.x)}, references {r_names}")
-    return out
-
-
-def point_builder(problem: Problem, names: Sequence[str], what: str = "validation.ranges") -> Callable[..., Any]:
-    """``build(point) -> (x0, r)`` for points over ``names`` (see the module docstring)."""
-    role_of = roles(problem, names, what)
-    sc = problem.scenarios
-    labels = [k for k in sc.labels if k not in problem.parameters.names] if sc.build is not None else []
-    held = {k: float(np.median(sc.labels[k])) for k in labels}
-
-    def build(point: Mapping[str, float]) -> tuple[list[float], list[float]]:
-        if labels:
-            x0, r = sc.build({k: float(point.get(k, held[k])) for k in labels})  # type: ignore[misc]
-        else:
-            x0, r = sc.x0[0], sc.r[0]
-        x0, r = [float(v) for v in x0], [float(v) for v in np.ravel(r)]
-        for name, (role, i) in role_of.items():
-            if role == "x":
-                x0[i] = float(point[name])
-            elif role == "r":
-                r[i] = float(point[name])
-        return x0, r
-
-    return build
-
-
-def scenarios_at(problem: Problem, points: Mapping[str, np.ndarray], what: str = "validation.ranges") -> Scenarios:
-    """The scenarios of ``problem`` at the given points (name -> ``(N,)`` values)."""
-    names = list(points)
-    role_of = roles(problem, names, what)
-    params = {k: np.asarray(v, float) for k, v in points.items() if role_of[k][0] == "param"}
-    problem.parameters.check(params, what)
-    build = point_builder(problem, names, what)
-    cols = {k: np.atleast_1d(np.asarray(v, float)) for k, v in points.items()}
-    n = len(next(iter(cols.values())))
-    x0s, rs = zip(*(build({k: float(v[j]) for k, v in cols.items()}) for j in range(n)))
-    return Scenarios(np.array(x0s), np.array(rs), cols, params, build)
-
-
 def sample(problem: Problem, settings: ValidationSettings, n: int, seed: int, start: int = 0,
            stop: int | None = None) -> Scenarios:
-    """``n`` scenarios drawn uniformly over ``settings.ranges`` with generator ``seed``
-    (:meth:`ctpg.model.scenarios.Scenarios.sample`); the same seed gives the same scenarios.
-    ``start``/``stop``: scenarios ``start..stop-1`` of those ``n`` alone (the same numbers)."""
+    """``n`` scenarios of the uncertainty model drawn with generator ``seed`` (the same seed, the same
+    scenarios; :meth:`ctpg.signoff.space.SearchSpace.sample`), or scenarios ``start..stop-1`` of them."""
     check_samples(n)
-    if not settings.ranges:
-        raise ValidationError("validation.ranges: no uncertainty model (give [validation.ranges] name = [low, high])")
-    names = list(settings.ranges)
-    role_of = roles(problem, names, "validation.ranges")
-    params = tuple(k for k in names if role_of[k][0] == "param")
-    for end in (0, 1):
-        problem.parameters.check({k: settings.bounds[k][end] for k in params}, "validation.ranges")
-    return Scenarios.sample(int(n), settings.bounds, point_builder(problem, names), int(seed), params=params,
-                            start=int(start), stop=None if stop is None else int(stop))
+    return settings.space(problem).sample(n, seed, start, stop)
 
 
 def check_samples(n: Any) -> None:
@@ -398,51 +335,17 @@ def concentration(scen: Scenarios, res: Results, bins: int = 5) -> dict[str, Any
 
 
 @dataclasses.dataclass(frozen=True)
-class Replay:
-    """How the command-line tool selects a controller: the problem (a built-in name or factory), its
-    case and config file, and the policy, a parameter file (``params``) or constant ``gains`` (neither:
-    the problem's initial policy). :meth:`command` writes the ``ctpg simulate`` line that replays one
-    scenario; only there does it become text."""
-
-    problem: str
-    case: str | None = None
-    config: str | None = None
-    params: str | None = None
-    gains: tuple[float, ...] | None = None
-
-    @property
-    def has_policy_file(self) -> bool:
-        """Whether the policy is given (a file or gains), not the problem's initial one."""
-        return self.params is not None or self.gains is not None
-
-    def options(self) -> str:
-        """``PROBLEM [--case C] [--config F] [--params P | --gains g,...]``."""
-        out = self.problem + (f" --case {self.case}" if self.case else "") + (f" --config {self.config}" if self.config else "")
-        if self.gains is not None:
-            return f"{out} --gains {','.join(repr(float(g)) for g in self.gains)}"
-        return out + (f" --params {self.params}" if self.params is not None else "")
-
-    def command(self, point: Mapping[str, float], param_names: Sequence[str], labels: Sequence[str] = ()) -> str:
-        """``ctpg simulate ...`` at the scenario ``point``: the scenario labels, states and references
-        as ``--scenario`` (every label given, so an off-grid point is built by the set's ``build``),
-        the plant parameters that are not labels as ``--plant-params``. (A plant parameter that is
-        also a label, as the template's ``mass_scale``, is a label: ``simulate`` builds it.)"""
-        params = set(param_names) - set(labels)
-        scen_args = ",".join(f"{k}={v!r}" for k, v in point.items() if k not in params)
-        par_args = ",".join(f"{k}={v!r}" for k, v in point.items() if k in params)
-        return (f"ctpg simulate {self.options()}" + (f" --scenario {scen_args}" if scen_args else "")
-                + (f" --plant-params {par_args}" if par_args else ""))
-
-
-@dataclasses.dataclass(frozen=True)
 class Controller:
-    """One controller to validate: its problem, parameters, a label and how the command-line tool
-    selects it (:class:`Replay`)."""
+    """One controller to validate: its problem, parameters, a label and, optionally, how a scenario of
+    it is named for replay: ``replay(point, problem) -> str``, ``point`` holding every scenario label
+    and searched quantity at its value (:meth:`ctpg.signoff.space.SearchSpace.full_point`). The
+    command-line tool passes a :class:`ctpg.cli.replay.Replay`, which writes a ``ctpg simulate`` line;
+    the sign-off layer knows no command line."""
 
     label: str
     problem: Problem
     p: np.ndarray
-    replay: Replay
+    replay: Callable[[Mapping[str, float], Problem], str] | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -480,11 +383,10 @@ class _Worst:
     def __init__(self, k: int):
         self.k, self.heap = k, []  # min-heap on (cost, -index): its root is the first to go
 
-    def add(self, ctrl: Controller, scen: Scenarios, res: Results, start: int) -> None:
+    def add(self, ctrl: Controller, space: SearchSpace, scen: Scenarios, res: Results, start: int) -> None:
         if self.k == 0:
             return
         idx = np.arange(len(res.cost))
-        labels = list(ctrl.problem.scenarios.labels)
         for j in np.lexsort((idx, -res.cost))[: self.k]:
             key = (float(res.cost[j]), -(start + int(j)))
             if len(self.heap) == self.k and key <= self.heap[0][0]:
@@ -492,7 +394,7 @@ class _Worst:
             point = scen.point(int(j))
             entry = {"index": start + int(j), **point, "cost": float(res.cost[j]), "status": Status(int(res.status[j])).message,
                      **{m: finite_or_none(float(v[j])) for m, v in res.metrics.items()},
-                     "replay": ctrl.replay.command(point, ctrl.problem.parameters.names, labels)}
+                     "replay": ctrl.replay(space.full_point(point), ctrl.problem) if ctrl.replay is not None else None}
             item = (key, entry)
             heapq.heappush(self.heap, item) if len(self.heap) < self.k else heapq.heapreplace(self.heap, item)
 
@@ -534,8 +436,9 @@ class _Reservoir:
         return {k: np.concatenate([q[k] for q in self.parts]) for k in self.parts[0]} if self.parts else {}
 
 
-def summarise(ctrl: Controller, scen: Scenarios, res: Results, seed: int, n_worst: int, *, n: int | None = None,
-              status_counts: Mapping[int, int] | None = None, worst: list[dict[str, Any]] | None = None) -> ControllerSummary:
+def summarise(ctrl: Controller, space: SearchSpace, scen: Scenarios, res: Results, seed: int, n_worst: int, *,
+              n: int | None = None, status_counts: Mapping[int, int] | None = None,
+              worst: list[dict[str, Any]] | None = None) -> ControllerSummary:
     """The summary of one controller from its results ``res`` on ``scen``; percentiles and the
     concentration always from these, the failure rate, its interval and the worst list from
     ``n``/``status_counts``/``worst`` when given (a stream longer than what was kept)."""
@@ -546,7 +449,7 @@ def summarise(ctrl: Controller, scen: Scenarios, res: Results, seed: int, n_wors
     lo, hi = wilson_interval(k, n)
     if worst is None:
         w = _Worst(n_worst)
-        w.add(ctrl, scen, res, 0)
+        w.add(ctrl, space, scen, res, 0)
         worst = w.entries()
     by_status = {Status(s).message: int(status_counts[s]) for s in sorted(status_counts)}
     return ControllerSummary(
@@ -599,9 +502,8 @@ def validate(controllers: Sequence[Controller], settings: ValidationSettings, n:
     if not controllers:
         raise ValidationError("validate: no controller given")
     check_samples(n)
-    first = controllers[0].problem
     chunk = min(settings.chunk, int(n))
-    sample(first, settings, n, seed, 0, 1)  # the model's errors before any work
+    spaces = [settings.space(c.problem) for c in controllers]  # the model's errors before any work
     worst = [_Worst(settings.worst) for _ in controllers]
     counts: list[dict[int, int]] = [{} for _ in controllers]
     walls = [0.0] * len(controllers)
@@ -611,15 +513,15 @@ def validate(controllers: Sequence[Controller], settings: ValidationSettings, n:
         on_chunk("", 0, n)
     try:
         for start in range(0, n, chunk):
-            scen = sample(first, settings, n, seed, start, min(n, start + chunk))
+            scen = spaces[0].sample(n, seed, start, min(n, start + chunk))
             params = tuple(scen.params)
             results = []
             for i, c in enumerate(controllers):
-                own = scen if i == 0 else scenarios_at(c.problem, scen.labels)
+                own = scen if i == 0 else scenarios_at(c.problem, scen.labels, "validation.ranges")
                 t = time.perf_counter()
                 res = simulate(c.problem, c.p, own, settings, label=c.label, pad_to=chunk)
                 walls[i] += time.perf_counter() - t
-                worst[i].add(c, scen, res, start)
+                worst[i].add(c, spaces[i], scen, res, start)
                 for st, k in zip(*np.unique(res.status, return_counts=True)):
                     counts[i][int(st)] = counts[i].get(int(st), 0) + int(k)
                 results.append(res)
@@ -639,12 +541,12 @@ def validate(controllers: Sequence[Controller], settings: ValidationSettings, n:
         interrupted = True
     cols = kept.columns()
     labels = {k[len("label:"):]: v for k, v in cols.items() if k.startswith("label:")}
-    scen_kept = Scenarios(cols["x0"], cols["r"], labels, {k: labels[k] for k in params}, point_builder(first, list(labels)))
+    scen_kept = Scenarios(cols["x0"], cols["r"], labels, {k: labels[k] for k in params}, spaces[0].build)
     results, summaries = [], []
     for i, c in enumerate(controllers):
         metrics = {k.split(":", 2)[2]: v for k, v in cols.items() if k.startswith(f"{i}:m:")}
         res = Results(c.label, cols[f"{i}:cost"], cols[f"{i}:status"], cols[f"{i}:t_end"], metrics)
         results.append(res)
-        summ = summarise(c, scen_kept, res, seed, settings.worst, n=done, status_counts=counts[i], worst=worst[i].entries())
+        summ = summarise(c, spaces[i], scen_kept, res, seed, settings.worst, n=done, status_counts=counts[i], worst=worst[i].entries())
         summaries.append(dataclasses.replace(summ, wall_s=walls[i], n_devices=len(split_devices())))
     return Validation(scen_kept, list(controllers), results, summaries, settings, requested=int(n), interrupted=interrupted)
