@@ -161,6 +161,8 @@ def test_reproduce_writes_the_table(tmp_path, trained, small_config, capsys):
         (["evaluate", "missile", "--case", "fancy"], "unknown case 'fancy' of missile"),
         (["evaluate", "missile", "--params", "/nonexistent.npy"], "parameter file not found"),
         (["train", "missile", "--resume"], "--resume needs --out"),
+        (["validate", "pendulum", "--gains", "1,2", "--samples", "2"], "error: --gains: the problem has 3 gains (K_P, K_I, K_D), got 2"),
+        (["falsify", "pendulum", "--gains", "1,2", "--budget", "2"], "error: --gains: the problem has 3 gains (K_P, K_I, K_D), got 2"),
     ],
 )
 def test_bad_input_gives_one_line_and_status_2(capsys, argv, message):

@@ -266,6 +266,18 @@ def evaluate(cfg: ExperimentConfig, *, params: str | None = None, init: str | No
 
 
 # -------------------------------------------------------------------- simulate
+def constant_policy(problem: Problem, gains: Sequence[float]) -> Constant:
+    """The constant-gain policy of ``--gains``: one number per gain of the structure, in its order.
+
+    Raises:
+        UsageError: another count of numbers, naming the problem's gains.
+    """
+    n = problem.structure.n_gains
+    if len(gains) != n:
+        raise UsageError(f"--gains: the problem has {n} gains ({', '.join(problem.names.K)}), got {len(gains)} numbers")
+    return Constant(list(gains), problem.p0.dtype)
+
+
 def simulate_job(cfg: ExperimentConfig, *, gains: tuple[float, ...] | None = None, params: str | None = None,
                  scenario: Mapping[str, float] | None = None, plant_params: Mapping[str, float] | None = None,
                  csv_path: str | None = None, plot_path: str | None = None) -> dict[str, Any]:
@@ -277,7 +289,6 @@ def simulate_job(cfg: ExperimentConfig, *, gains: tuple[float, ...] | None = Non
     samples (:func:`ctpg.signoff.space.scenarios_at`). ``plant_params`` sets plant parameters in
     every scenario.
     """
-    from ctpg.model.policies import Constant
     from ctpg.signoff.simulation import simulate
 
     for flag, path in (("--csv", csv_path), ("--plot", plot_path)):  # before the simulation, not after it
@@ -295,10 +306,7 @@ def simulate_job(cfg: ExperimentConfig, *, gains: tuple[float, ...] | None = Non
         prob.parameters.check(plant_params, "--plant-params")
         prob = prob.with_(scenarios=prob.scenarios.with_params(plant_params))
     if gains is not None:
-        n = prob.structure.n_gains
-        if len(gains) != n:
-            raise UsageError(f"--gains: the problem has {n} gains ({', '.join(prob.names.K)}), got {len(gains)} numbers")
-        traj = simulate(prob, None, policy=Constant(list(gains), prob.p0.dtype))
+        traj = simulate(prob, None, policy=constant_policy(prob, gains))
     else:
         if params is None:
             raise UsageError("simulate needs --gains or --params")
@@ -553,10 +561,7 @@ def problem_controller(cfg: Any, spec: str, *, case: str | None, config: str | N
     problem = _build_problem(cfg)
     replay = Replay(spec, case=case, config=config)
     if gains is not None:
-        n = problem.structure.n_gains
-        if len(gains) != n:
-            raise ValidationError(f"--gains: the problem has {n} gains ({', '.join(problem.names.K)}), got {len(gains)} numbers")
-        prob = problem.with_(policy=Constant(list(gains), problem.p0.dtype))
+        prob = problem.with_(policy=constant_policy(problem, gains))
         return Controller("gains " + ", ".join(f"{k}={g:g}" for k, g in zip(problem.names.K, gains)), prob,
                           np.asarray(prob.p0, float), dataclasses.replace(replay, gains=tuple(float(g) for g in gains)))
     if params is not None:
