@@ -58,6 +58,11 @@ def test_a_run_stopped_inside_a_mining_round_resumes_with_the_same_rounds(proble
     table = list(csv.DictReader((d / "mined.csv").open()))
     assert [int(r["round"]) for r in table] == [1, 1, 2, 2]
     assert float(table[0]["theta0"]) == full.state.mined[0]["values"]["theta0"]
+    # the searches' cost is in the summary: 6 falsification evaluations a round, across the resume too
+    mining = json.loads((d / "summary.json").read_text())["mining"]
+    assert mining["evaluations"] == 12 and [r["evaluations"] for r in mining["per_round"]] == [6, 6]
+    assert mining["wall_s"] == pytest.approx(sum(r["wall_s"] for r in mining["per_round"]), rel=1e-12)
+    assert [c["evaluations"] for c in full.state.mining_cost] == [6, 6]
     summ = json.loads((d / "summary.json").read_text())
     assert summ["mining"]["rounds"] == 2 and summ["mining"]["scenarios_added"] == 4
     assert summ["mining"]["round_start_iterations"] == [0, 7, 14]

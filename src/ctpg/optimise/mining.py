@@ -27,6 +27,11 @@ class AbstractMining(abc.ABC):
 
     rounds: int
 
+    @property
+    @abc.abstractmethod
+    def evaluations(self) -> int:
+        """The single-scenario evaluations one round's search spends (counted in the run's summary)."""
+
     @abc.abstractmethod
     def find(self, problem: Problem, p: np.ndarray, round: int) -> list[dict[str, Any]]:
         """The scenarios to add (rows, failures first), computed from ``problem`` and ``p`` alone (a

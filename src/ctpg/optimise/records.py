@@ -112,6 +112,9 @@ class TrainState:
     #: Scenario mining: the rows added to the ensemble so far (:mod:`ctpg.optimise.mining`) and the rounds done.
     mined: list[dict[str, Any]] = dataclasses.field(default_factory=list)
     mining_round: int = 0
+    #: What each mining search cost: ``{"round", "evaluations" (single-scenario simulations, as
+    #: :attr:`ctpg.optimise.mining.AbstractMining.evaluations` states them), "wall_s"}`` per round done.
+    mining_cost: list[dict[str, Any]] = dataclasses.field(default_factory=list)
     #: What the feasibility phase before the rounds did (:meth:`ctpg.optimise.constrained.RequirementsEvaluator.restore`), if it ran.
     restoration: dict[str, Any] | None = None
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import abc
 import dataclasses
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -128,7 +129,9 @@ def tune(
             if mining is None or result.interrupted or not st.done or reached or done_rounds >= mining.rounds:
                 break
             try:
+                t_mine = time.perf_counter()
                 rows = [{**row, "round": done_rounds + 1} for row in mining.find(trained, np.asarray(st.p, float), done_rounds)]
+                cost = {"round": done_rounds + 1, "evaluations": int(mining.evaluations), "wall_s": time.perf_counter() - t_mine}
                 trained = with_mined(trained, rows)
                 ensemble = Ensemble(trained, method)
                 compile_s += ensemble.compile()
@@ -138,6 +141,7 @@ def tune(
             state = TrainState(p=np.array(st.p, float), phase_names=st.phase_names, iteration=st.iteration,
                                history=st.history, evaluations=st.evaluations, elapsed_s=st.elapsed_s, stops=st.stops,
                                multipliers=st.multipliers, mined=[*mined, *rows], mining_round=done_rounds + 1,
+                               mining_cost=[*getattr(st, "mining_cost", []), cost],
                                restoration=getattr(st, "restoration", None))
             start = state.p
         for ob in reversed(observers):  # unwound in reverse, as nested context managers are

@@ -272,10 +272,15 @@ def _mining_entries(result: TrainResult) -> dict[str, Any]:
     per = {}
     for row in rows:
         per.setdefault(row["round"], []).append(row)
+    spent = {c["round"]: c for c in getattr(result.state, "mining_cost", [])}  # (a run checkpointed before ctpg counted it: none)
     return {"mining": {"rounds": int(result.state.mining_round), "scenarios_added": len(rows),
                        "round_start_iterations": starts,
+                       "evaluations": sum(c["evaluations"] for c in spent.values()),
+                       "wall_s": sum(c["wall_s"] for c in spent.values()),
                        "per_round": [{"round": k, "added": len(v), "failures": sum(w["status"] != "ok" for w in v),
-                                      "worst_cost": max(float(w["cost"]) for w in v)} for k, v in sorted(per.items())]}}
+                                      "worst_cost": max(float(w["cost"]) for w in v),
+                                      **{f: spent[k][f] for f in ("evaluations", "wall_s") if k in spent}}
+                                     for k, v in sorted(per.items())]}}
 
 
 def _best_record(result: TrainResult) -> Record | None:

@@ -43,6 +43,11 @@ class Mining(AbstractMining):
                 "must be in [0, 1)", self.spread)
         check_ranges(self.ranges, "mining.ranges")
 
+    @property
+    def evaluations(self) -> int:
+        """A round's single-scenario evaluations: the falsification's budget, which it spends whole, and the samples."""
+        return self.falsify_budget + self.validate_samples
+
     def space(self, problem: Problem) -> SearchSpace:
         """The search space on ``problem``: the ranges (``mining.ranges``) or, without them, the
         problem's default model, its varying training labels (``validation.ranges``).
