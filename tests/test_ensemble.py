@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from ctpg.model.policies import Linear
-from ctpg.model.problem import Cost, FunctionPlant, L2Regulariser, Problem, SolverSettings, StateBounds
+from ctpg.model.problem import Cost, FunctionPlant, Problem, SolverSettings, StateBounds
+from ctpg.model.regularisers import L2Regulariser
 from ctpg.model.scenarios import Scenarios
 from ctpg.model.structures import StaticFeedback
 from ctpg.runs.config import method_class

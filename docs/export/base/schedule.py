@@ -1,31 +1,32 @@
-"""Gain schedule exported by ctpg (self-contained: needs only NumPy).
+"""A gain schedule exported by ctpg: the NumPy evaluator of a trained policy.
 
-Source: runs/base (params_best.npy)
+``ctpg export`` copies this file, byte for byte, as ``schedule.py`` beside ``schedule.json``, which
+holds the policy (its layers, weights, input scaling and output bounds), the scheduling variables and
+the gains with their units, and the formula the layers implement. The two files need only Python and
+NumPy (no JAX, no ctpg). With both in the working folder::
 
-Inputs (raw, in this order): abs_alpha [rad], M [-], h [m]
-Outputs: K_A, K_I, K_R
+    from schedule import GAINS, INPUTS, gains
 
-Formula:
-    a_0 = (x / scale)
-    a_1 = tanh(W_1 a_0 + b_1)   (W_1: 10 x 3)
-    a_2 = tanh(W_2 a_1 + b_2)   (W_2: 10 x 10)
-    a_3 = linear(W_3 a_2 + b_3)   (W_3: 3 x 10)
-    z = a_3
-    K = lower + (upper - lower) * sigmoid(z),  sigmoid(z) = 1 / (1 + exp(-z))
-      lower = [0.001, 0.001, 0.001]
-      upper = [4.0, 0.2, 2.0]
-      scale = [0.5235987755982988, 4.0, 11000.0]
+    K = gains([[...], ...])  # raw scheduling variables (N, len(INPUTS)), in the order INPUTS -> (N, len(GAINS))
 
-Usage: ``from schedule import gains; K = gains([[...], ...])``.
+``gains`` also takes one point, shape ``(len(INPUTS),)``, and returns ``(len(GAINS),)``. ``INPUTS``,
+``GAINS``, ``N_INPUTS``, ``N_GAINS``, ``UNITS`` and ``SPEC`` (the policy's layers) are read from
+``schedule.json`` when first used (importing this file reads nothing);
+``load(path)`` gives the ``gains`` of another ``schedule.json``.
+
+Inside ctpg this file is the module ``ctpg.signoff.exported_schedule``: the export checks the schedule
+against the network with this same :func:`evaluator` before it writes the files.
 """
+
+import json
+from pathlib import Path
 
 import numpy as np
 
-INPUTS = ('abs_alpha', 'M', 'h')
-GAINS = ('K_A', 'K_I', 'K_R')
-N_INPUTS = 3
-N_GAINS = 3
-SPEC = {'layer': 'normalised', 'scale': [0.5235987755982988, 4.0, 11000.0], 'inner': {'layer': 'bounded', 'lower': [0.001, 0.001, 0.001], 'upper': [4.0, 0.2, 2.0], 'inner': {'layer': 'mlp', 'sizes': [3, 10, 10, 3], 'activations': ['tanh', 'tanh', 'linear'], 'weights': [[[3.968655563590609, -0.513818043503886, -0.3812095665368701], [5.946938274590378, -0.5569306735290792, -0.6283397705852481], [0.13183573480346727, -0.9682972446681442, -1.4078677120141516], [2.1952464881715312, -0.787083860894798, -0.2740374228484938], [-0.3983511613578454, -1.1674912321499664, 0.5411059020996296], [9.150411913610135, 0.3318691213827461, 0.49773666478170636], [3.225158929934899, 3.6896001095366437, -0.09621552697706033], [8.370000378272998, -0.5667404521302744, 0.005721693407505776], [-1.8771066003350305, 1.0337960541555833, -1.3799558928086677], [0.8104515014322453, -4.598982606906997, -3.5820907393105474]], [[3.0447168450561155, 3.273209620803096, -0.6282165834136694, 0.5673639720398345, -1.3119958822414688, 6.997585566227373, 5.636397389364224, 4.121511487768389, -1.753842017357405, -0.42607631590374134], [1.000411234042818, -0.028972082003139797, -0.9790503847149987, 0.6694800950302157, 2.433139937675085, -1.758890293215998, -0.6249422523359696, -0.9792334464975837, -0.23331141296400393, 0.5559560498520755], [1.1360327772561756, 1.9078431571481091, 0.505585178082489, -0.14619165991358116, 1.6905820853203686, 2.3641556679224833, 1.57618801141236, 1.6655234901564715, -0.006342878476861867, -0.3696828522338368], [-0.5527356464794757, -1.7334658370524663, -1.787559412982537, -0.44893183686544547, -2.263867782629431, -1.4239419543265643, 1.999943565808576, -3.3182671425812478, 0.21724349167483628, -0.12373520405798649], [-0.4766293796105558, -0.3578072523372604, 0.35420016127019255, -0.11546163828758513, -0.6234941893712993, -0.3470280626626666, 0.39357622489280336, -1.167981887977337, 1.0040799732503864, 0.0876845493115842], [-2.1527116052393147, -5.095186277481975, 0.8381871611786621, -0.48496172561112594, -2.8302642821492214, -5.041203132594772, -1.1089296512838573, -7.145581576039777, 1.1662774326644538, 0.8844473442955256], [0.1746046937716624, 0.7760417331981186, -0.084702167858809, -0.14467678276888524, 0.774364666303762, 0.6493076814015174, -1.4910839467448314, 1.569485191423923, -0.7940649200542886, 0.2657642623622684], [0.7766674300651484, 0.05785274156929263, -0.8391369831342974, 0.39822376487422256, 0.8280134006298122, -1.2753227680537045, -1.4789480223905864, 0.38886753211483316, -1.0738610225782201, 0.4537381487752407], [-0.5955705196116442, -0.7877306652707761, -1.0732451569712904, -1.923027193520833, -2.785508540306283, 2.8076251304759943, 0.44589952411636785, -0.5943449637510888, -3.4016810912369286, -0.15719323914837252], [0.14616519882902393, 0.06300596405757358, -0.03490853003079864, 0.6769686861380558, 0.9898611456747737, 0.48854637039756654, -0.3540116484203286, 0.3996672924410151, -0.5267757584764845, -0.2632181731746276]], [[-5.093812934216755, 0.8768397694029499, 1.8642283287760482, -1.6354862490536257, -1.434979537752564, 5.990923355554108, 1.569993493129035, 2.0321170522900625, -2.0475286913428348, 2.103924059564787], [-8.203769597611767, 2.71630887378361, -1.5389262661197152, -1.9210849861600916, -0.991366747761106, 5.623300326454253, -0.41528293036280983, 1.4058561631197426, 2.5895538910912173, 0.8434957730458121], [-8.143826929242014, 0.5230914407815745, -0.472604892067016, -3.712654279970694, -0.5514430857277521, 2.437345196242501, 0.2774635592536943, -1.0095381409053108, 4.503409773235693, -0.7672499504236647]]], 'biases': [[1.1329270792221668, 0.5988840882656751, -1.6165351584150585, -0.027139000548768447, 0.3077630269199018, -0.4213481837141971, -4.745803722781178, 0.34042293294250414, -2.2550409937775893, -0.3301520950936873], [1.482405310352552, 1.5516585871505844, -1.4069098463795051, 0.528440345566895, -1.1201194901433722, -1.2930366553510346, 0.1726409396853425, 2.132234212684802, 0.3903484445192146, -0.3037130265093526], [4.337874024613464, 2.4222559375971993, 0.7761074629280068]]}}}  # noqa: E501 (generated: the weights)
+#: The format of ``schedule.json`` that this file reads.
+SCHEMA = "ctpg-schedule/1"
+#: The ``schedule.json`` beside this file, which :func:`gains` evaluates.
+SCHEDULE_JSON = Path(__file__).with_name("schedule.json")
 
 ACTIVATIONS = {
     "tanh": np.tanh,
@@ -38,13 +39,13 @@ ACTIVATIONS = {
 }
 
 
-def _layer(spec, x):
-    """``x``: (N, n_in) -> (N, n_out) for one layer description."""
+def layer(spec, x):
+    """``x``: (N, n_in) -> (N, n_out) for one layer description (``schedule.json``'s ``"policy"``, nested)."""
     kind = spec["layer"]
     if kind == "normalised":
-        return _layer(spec["inner"], x / np.asarray(spec["scale"], float))
+        return layer(spec["inner"], x / np.asarray(spec["scale"], float))
     if kind == "bounded":
-        z = _layer(spec["inner"], x)
+        z = layer(spec["inner"], x)
         lo, hi = np.asarray(spec["lower"], float), np.asarray(spec["upper"], float)
         return lo + (hi - lo) * (1.0 / (1.0 + np.exp(-z)))
     if kind == "mlp":
@@ -59,12 +60,60 @@ def _layer(spec, x):
     raise ValueError(f"unknown layer {kind!r}")
 
 
+def evaluator(spec, inputs):
+    """The ``gains`` function of the policy ``spec`` on the scheduling variables named ``inputs`` (in order)."""
+    names = tuple(inputs)
+
+    def gains(x_in):
+        """The gains at raw scheduling variables ``x_in``: shape (N, n_inputs) -> (N, n_gains), or (n_inputs,) -> (n_gains,)."""
+        x = np.asarray(x_in, dtype=float)
+        one = x.ndim == 1
+        x = np.atleast_2d(x)
+        if x.ndim != 2 or x.shape[1] != len(names):
+            raise ValueError(f"inputs must have shape (N, {len(names)}) ({', '.join(names)}), got {np.shape(x_in)}")
+        K = layer(spec, x)
+        return K[0] if one else K
+
+    return gains
+
+
+def read(path=SCHEDULE_JSON):
+    """The contents of the ``schedule.json`` at ``path``, checked to be of :data:`SCHEMA`."""
+    data = json.loads(Path(path).read_text())
+    if data.get("schema") != SCHEMA:
+        raise ValueError(f"{path}: not a {SCHEMA} file (schema {data.get('schema')!r})")
+    return data
+
+
+def load(path=SCHEDULE_JSON):
+    """The ``gains`` function of the schedule in the ``schedule.json`` at ``path``."""
+    data = read(path)
+    return evaluator(data["policy"], [i["name"] for i in data["inputs"]])
+
+
+_loaded = {}
+
+
+def _schedule():
+    """The schedule beside this file, read once."""
+    if not _loaded:
+        data = read(SCHEDULE_JSON)
+        _loaded.update(
+            SPEC=data["policy"], INPUTS=tuple(i["name"] for i in data["inputs"]), GAINS=tuple(g["name"] for g in data["gains"]),
+            UNITS={e["name"]: e["unit"] for e in (*data["inputs"], *data["gains"])})
+        _loaded.update(N_INPUTS=len(_loaded["INPUTS"]), N_GAINS=len(_loaded["GAINS"]))
+        _loaded["gains"] = evaluator(_loaded["SPEC"], _loaded["INPUTS"])
+    return _loaded
+
+
 def gains(inputs):
-    """The gains at raw scheduling variables ``inputs``: shape (N, N_INPUTS) -> (N, N_GAINS), or (N_INPUTS,) -> (N_GAINS,)."""
-    x = np.asarray(inputs, dtype=float)
-    one = x.ndim == 1
-    x = np.atleast_2d(x)
-    if x.ndim != 2 or x.shape[1] != N_INPUTS:
-        raise ValueError(f"inputs must have shape (N, {N_INPUTS}) ({', '.join(INPUTS)}), got {np.shape(inputs)}")
-    K = _layer(SPEC, x)
-    return K[0] if one else K
+    """The gains of ``schedule.json`` at raw scheduling variables ``inputs``: shape (N, len(INPUTS)) -> (N, len(GAINS)),
+    or (len(INPUTS),) -> (len(GAINS),)."""
+    return _schedule()["gains"](inputs)
+
+
+def __getattr__(name):
+    """``INPUTS``, ``GAINS``, ``N_INPUTS``, ``N_GAINS``, ``UNITS`` and ``SPEC``, read from ``schedule.json`` when first asked for."""
+    if name in ("SPEC", "INPUTS", "GAINS", "N_INPUTS", "N_GAINS", "UNITS"):
+        return _schedule()[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -23,7 +23,8 @@ import numpy as np
 import scipy.linalg as sla
 
 from ctpg.model.policies import Bounded, Constant, Linear
-from ctpg.model.problem import Cost, L2Regulariser, PlantParameters, Problem, SolverSettings, StateBounds
+from ctpg.model.problem import Cost, PlantParameters, Problem, SolverSettings, StateBounds
+from ctpg.model.regularisers import L2Regulariser
 from ctpg.model.scenarios import Scenarios
 from ctpg.model.structures import FunctionStructure, StaticFeedback
 

@@ -11,7 +11,8 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from ctpg.model.policies import MLP, Bounded, Constant, Normalised
-from ctpg.model.problem import Cost, L2Regulariser, Problem, SolverSettings
+from ctpg.model.problem import Cost, Problem, SolverSettings
+from ctpg.model.regularisers import L2Regulariser
 from ctpg.model.scenarios import Scenarios
 from ctpg.systems.missile import lpv as missile_lpv
 from ctpg.systems.missile.autopilot import (

@@ -22,7 +22,7 @@ second state weakly coupled, ``x_2' = -x_2 + c (a_z_cmd - a_z)/a_s``, ``delta_c 
 (``c = 0.1``; with ``c = 0`` it would stay at 0 with zero gradient on all its entries, a saddle).
 Bounds ``+-max(4 |Pi_0|, bound)`` per entry.
 
-Sparsity (case ``lpv_sparse``): :class:`ctpg.model.structures.L1OutputRegulariser` on ``Pi / (ub - lb)``
+Sparsity (case ``lpv_sparse``): :class:`ctpg.model.regularisers.L1OutputRegulariser` on ``Pi / (ub - lb)``
 at a 3 x 3 x 3 grid of ``(|alpha|, M, h)`` over the envelope the scenarios fly
 (``|alpha|`` 0-20 deg, ``M`` 1.8-2.8, ``h`` 5000-8000 m), plus the missile's ``1e-4 ||p||^2``.
 """
@@ -41,8 +41,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ctpg.model.policies import MLP, Bounded, Normalised
-from ctpg.model.problem import Cost, L2Regulariser, Problem, SolverSettings
-from ctpg.model.structures import LPV, L1OutputRegulariser
+from ctpg.model.problem import Cost, Problem, SolverSettings
+from ctpg.model.regularisers import L1OutputRegulariser, L2Regulariser
+from ctpg.model.structures import LPV
 from ctpg.systems.missile import autopilot, plant, settings
 
 Array = jax.Array

@@ -5,7 +5,8 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 
 from ctpg.model.policies import MLP, Bounded
-from ctpg.model.problem import Cost, L2Regulariser, Problem, SolverSettings, StateBounds
+from ctpg.model.problem import Cost, Problem, SolverSettings, StateBounds
+from ctpg.model.regularisers import L2Regulariser
 from ctpg.model.scenarios import Scenarios
 from ctpg.model.signals import SignalNames, Surface, Tracking
 from ctpg.model.structures import PID

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 
-from ctpg.model.problem import Cost, L2Regulariser, Problem, SolverSettings, StateBounds
+from ctpg.model.problem import Cost, Problem, SolverSettings, StateBounds
+from ctpg.model.regularisers import L2Regulariser
 from ctpg.systems.wing_rock.controller import K_LB, K_UB, Design, make_policy
 from ctpg.systems.wing_rock.plant import N_THETA, WingRock
 from ctpg.systems.wing_rock.settings import NAMES, scenario_grid, sine_reference
