@@ -12,6 +12,7 @@ from ctpg.cli.replay import Replay
 from ctpg.reporting.validation import write_validation
 from ctpg.signoff import montecarlo as val
 from ctpg.signoff.space import scenarios_at
+from ctpg.signoff.statistics import step_metrics, wilson_interval
 from ctpg.solve.forward import LEFT_VALID_REGION, OK
 from ctpg.systems.linear import lqr_problem
 from ctpg.systems.pendulum import pendulum_problem
@@ -79,7 +80,7 @@ def test_metrics_of_a_first_order_response():
     tau, step = 0.3, 2.0
     t = np.linspace(0.0, 3.0, 301)
     y = step * (1 - np.exp(-t / tau))
-    m = val.step_metrics(t, y[None], np.full((1, t.size), step), band=0.05, window=0.5)
+    m = step_metrics(t, y[None], np.full((1, t.size), step), band=0.05, window=0.5)
     assert m["rise_time"][0] == pytest.approx(tau * math.log(9), abs=1e-4)
     assert m["settling_time"][0] == pytest.approx(tau * math.log(20), abs=1e-4)
     assert m["overshoot_pct"][0] == 0.0
@@ -89,10 +90,10 @@ def test_metrics_of_a_first_order_response():
     z, wn = 0.3, 8.0
     wd = wn * math.sqrt(1 - z * z)
     y2 = 1 - np.exp(-z * wn * t) * (np.cos(wd * t) + z / math.sqrt(1 - z * z) * np.sin(wd * t))
-    m2 = val.step_metrics(t, np.stack([y2, 0.01 * y2]), np.ones((2, t.size)) * [[1.0], [0.01]], min_step=0.1)
+    m2 = step_metrics(t, np.stack([y2, 0.01 * y2]), np.ones((2, t.size)) * [[1.0], [0.01]], min_step=0.1)
     assert m2["overshoot_pct"][0] == pytest.approx(100 * math.exp(-z * math.pi / math.sqrt(1 - z * z)), rel=1e-3)
     assert np.isnan(m2["overshoot_pct"][1]) and np.isnan(m2["settling_time"][1])
-    never = val.step_metrics(t, (0.5 * y)[None], np.full((1, t.size), step))  # settles at 25 % of the step
+    never = step_metrics(t, (0.5 * y)[None], np.full((1, t.size), step))  # settles at 25 % of the step
     assert math.isinf(never["settling_time"][0]) and np.isnan(never["rise_time"][0])
 
 
@@ -122,7 +123,7 @@ def test_wilson_interval_matches_the_formula():
     ph = k / n
     half = z * math.sqrt(ph * (1 - ph) / n + z * z / (4 * n * n)) / (1 + z * z / n)
     mid = (ph + z * z / (2 * n)) / (1 + z * z / n)
-    assert val.wilson_interval(k, n) == pytest.approx((mid - half, mid + half), rel=1e-9)
+    assert wilson_interval(k, n) == pytest.approx((mid - half, mid + half), rel=1e-9)
 
 
 def test_bad_inputs_are_named(pendulum, settings):
