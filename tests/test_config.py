@@ -199,3 +199,73 @@ def test_building_a_problem_never_changes_jax_s_dtype():
         cfgmod.build_problem(cfg)
     assert jax.config.jax_enable_x64  # untouched
     assert str(cfgmod.build_problem(cfgmod.load("pendulum")).p0.dtype) == "float64"
+
+
+@pytest.fixture
+def pendulum_default_changed(tmp_path, monkeypatch):
+    """The shipped pendulum case, changed since a run: a copy of its configs folder with a new default
+    ``[solver] max_steps = 77`` (a key a run's config.toml leaves out while it is None, so a merge lets it in)."""
+    import dataclasses
+
+    from ctpg.runs import registry
+
+    entry = registry.BUILTIN["pendulum"]
+    before = cfgmod.load("pendulum")
+    folder = tmp_path / "configs"
+    folder.mkdir()
+    text = entry.config_text("default.toml")
+    assert "[solver]\n" in text and "max_steps" not in text
+    (folder / "default.toml").write_text(text.replace("[solver]\n", "[solver]\nmax_steps = 77\n"))
+    monkeypatch.setitem(registry.BUILTIN, "pendulum", dataclasses.replace(entry, configs=folder))
+    assert before.solver.max_steps is None and cfgmod.load("pendulum").solver.max_steps == 77  # today's default
+    return before
+
+
+def test_a_resolved_config_is_read_as_it_is(tmp_path, pendulum_default_changed):
+    """A config to_toml wrote (marked [experiment] resolved = true) loads as the run had it, not merged over
+    today's case; a user's partial file still is; an unmarked config.toml of a run directory (before the mark)
+    is resolved, an unmarked copy elsewhere is not."""
+    cfg = pendulum_default_changed
+    text = cfgmod.to_toml(cfg)
+    assert "\nresolved = true\n" in text.split("[problem]")[0]
+    saved = tmp_path / "saved.toml"
+    saved.write_text(text)
+    assert cfgmod.is_resolved(saved, cfgmod.read_toml(saved))
+    assert cfgmod.load("pendulum", path=saved) == cfg and cfgmod.load("pendulum", "default", saved).solver.max_steps is None
+    assert cfgmod.from_dict(cfgmod.read_toml(saved)) == cfg  # the mark is not part of the config
+    partial = tmp_path / "partial.toml"
+    partial.write_text("[adam]\niterations = 3\n")
+    got = cfgmod.load("pendulum", path=partial)
+    assert (got.adam.iterations, got.solver.max_steps) == (3, 77)
+    old = text.replace("resolved = true\n", "")
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.toml").write_text(old)
+    (run / "problem.json").write_text("{}")
+    assert cfgmod.load("pendulum", path=run / "config.toml") == cfg
+    (tmp_path / "copy.toml").write_text(old)
+    assert cfgmod.load("pendulum", path=tmp_path / "copy.toml").solver.max_steps == 77
+    (tmp_path / "no.toml").write_text(text.replace("resolved = true", "resolved = false"))
+    assert cfgmod.load("pendulum", path=tmp_path / "no.toml").solver.max_steps == 77
+    (tmp_path / "bad.toml").write_text(text.replace("resolved = true", "resolved = 1"))
+    with pytest.raises(ConfigError, match=r"experiment\.resolved: expected true/false"):
+        cfgmod.load("pendulum", path=tmp_path / "bad.toml")
+    with pytest.raises(ConfigError, match=r"experiment\.case = 'default', but the case given is 'other'"):
+        cfgmod.load("pendulum", "other", saved)
+
+
+def test_compare_of_a_resolved_config_keeps_the_run_s_values(tmp_path, pendulum_default_changed):
+    """``--compare CONFIG.toml,PARAMS`` of a resolved config builds the run's problem, not today's case."""
+    import numpy as np
+
+    from ctpg.cli import jobs
+
+    cfg = pendulum_default_changed
+    saved = tmp_path / "config_old.toml"
+    saved.write_text(cfgmod.to_toml(cfg))
+    problem = cfgmod.build_problem(cfg)
+    np.save(tmp_path / "p.npy", np.asarray(problem.p0, float))
+    ctrl = jobs.compared_controller(f"old={saved},{tmp_path / 'p.npy'}")
+    assert ctrl.label == "old" and ctrl.problem.solver.max_steps == problem.solver.max_steps != 77
+    assert jobs.source_controller("validate", "pendulum", case=None, config=str(saved), gains=None,
+                                  params=None)[1].solver.max_steps is None

@@ -151,3 +151,20 @@ def test_a_run_stopped_by_the_flat_layout_resumes_with_the_same_history(tmp_path
     assert cli.main(["train", "pendulum", "--config", str(old / "config.toml"), "--out", str(new), "--no-progress", "--no-figures"]) == 0
     rows = lambda d: [(r.iteration, r.phase, r.J, r.evaluations) for r in rundir.read_history(d / "history.csv")]
     assert rows(run) == rows(new) and len(rows(new)) == 6
+
+
+def test_a_run_s_config_toml_is_resolved_with_or_without_the_mark(tmp_path):
+    """tests/data/run_43be9ee/config.toml predates the ``[experiment] resolved = true`` mark: beside the run's other
+    records it is read as it is (the config its resume uses), and so is one ctpg writes now, which carries the mark."""
+    from pathlib import Path
+
+    from ctpg.runs import config as cfgmod
+
+    old = Path(__file__).parent / "data" / "run_43be9ee" / "config.toml"
+    data = cfgmod.read_toml(old)
+    assert "resolved" not in data["experiment"] and cfgmod.is_resolved(old, data)
+    recorded = cfgmod.from_dict(data)
+    assert cfgmod.load("pendulum", path=old) == recorded
+    (tmp_path / "config.toml").write_text(cfgmod.to_toml(recorded))  # not in a run directory: the mark says it
+    assert cfgmod.is_resolved(tmp_path / "config.toml", cfgmod.read_toml(tmp_path / "config.toml"))
+    assert cfgmod.load("pendulum", path=tmp_path / "config.toml") == recorded

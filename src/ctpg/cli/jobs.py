@@ -578,7 +578,9 @@ def split_label(item: str) -> tuple[str, str]:
 
 def compared_controller(item: str) -> Controller:
     """A ``--compare`` entry: ``[LABEL=]RUN_DIR`` or ``[LABEL=]CONFIG.toml,PARAMS`` (a full config
-    as a run directory keeps it, e.g. ``docs/results/config_constant.toml``, and its parameters)."""
+    as a run directory keeps it, e.g. ``docs/results/config_constant.toml``, and its parameters). A resolved
+    config (:func:`ctpg.runs.files.is_resolved`: marked ``[experiment] resolved = true``, or a run directory's
+    ``config.toml``) is read as it is; another file is merged over today's case, as ``--config`` is."""
     label, rest = split_label(item)
     if "," not in rest:
         return run_controller(rest, label or None)[0]

@@ -1,0 +1,211 @@
+"""What a config may hold: its typed sections (:class:`ExperimentConfig`), how a plain table becomes
+one (:func:`from_dict`: unknown sections and keys, wrong types and unknown names are refused as
+:class:`ctpg.errors.ConfigError`, naming the key), and the shape of its ``[[requirements]]`` tables.
+
+A config names its problem (``[experiment] problem``): a built-in name or a factory (see
+:mod:`ctpg.runs.factories`); the free-form ``[problem]`` table is the factory's keyword arguments and
+is checked when the problem is built. The other sections are the same for every problem:
+``[solver]`` (overrides of the problem's solver settings; keys left out keep the problem's),
+``[gradient]``, ``[adam]``, ``[bfgs]``, ``[training]``, ``[output]``, ``[constraints]``, ``[mining]``.
+
+Reading and writing TOML files is :mod:`ctpg.runs.files`; turning a config into the library's objects
+is :mod:`ctpg.runs.config`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from collections.abc import Mapping
+from typing import Any
+
+from ctpg.errors import ConfigError
+from ctpg.model.checks import coerce, field_names, section_from_dict
+from ctpg.optimise.constrained import AugmentedLagrangian
+from ctpg.optimise.phases import BFGS, Adam
+from ctpg.runs.methods import gradient_method
+from ctpg.runs.registry import BUILTIN, DEFAULT
+from ctpg.signoff.mining import Mining
+
+#: The ``[experiment]`` key that marks a resolved config, one that holds every setting of its run
+#: (:func:`ctpg.runs.files.to_toml` writes ``resolved = true``): it is read as it is, not merged over a case.
+RESOLVED = "resolved"
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentSection:
+    problem: str = DEFAULT
+    case: str = ""  # a built-in problem's preset ("" for a factory problem)
+    schedule: str = ""  # a built-in problem's optimiser schedule ("": its first, or none)
+    seed: int = 0
+    dtype: str = "float64"
+
+
+@dataclasses.dataclass(frozen=True)
+class SolverSection:
+    """Overrides of the problem's :class:`ctpg.model.problem.SolverSettings` and end time (None: keep)."""
+
+    name: str | None = None  # a diffrax adaptive solver class, e.g. "Tsit5"
+    t_final: float | None = None
+    rtol: float | None = None
+    atol: float | None = None
+    dt0: float | None = None
+    save_dt: float | None = None
+    max_steps: int | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class GradientSection:
+    method: str = "interpolating"
+    euler_dt: float = 1e-3  # method "euler": the fixed step
+    grid: str = "forward"  # method "interpolating": "forward" or "adaptive"
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainingSection:
+    """Stopping rules over all phases: ``target_J`` stops the run at the first iterate with
+    ``J <= target_J`` and no failed scenario (None: run the phases to their ends).
+    ``init_params``: a parameter file or run directory to start from (e.g. a trained design to
+    tune further under requirements) instead of the policy's initialisation."""
+
+    target_J: float | None = None
+    init_params: str | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class OutputSection:
+    checkpoint_every: int = 50
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentConfig:
+    experiment: ExperimentSection = ExperimentSection()
+    problem: dict[str, Any] = dataclasses.field(default_factory=dict)  # the factory's keyword arguments
+    solver: SolverSection = SolverSection()
+    gradient: GradientSection = GradientSection()
+    adam: Adam = dataclasses.field(default_factory=Adam)  # the optimiser phases are their own config sections
+    bfgs: BFGS = dataclasses.field(default_factory=BFGS)
+    training: TrainingSection = TrainingSection()
+    output: OutputSection = OutputSection()
+    #: ``[constraints]``: how hard requirements are enforced (the augmented Lagrangian's settings)
+    constraints: AugmentedLagrangian = dataclasses.field(default_factory=AugmentedLagrangian)
+    #: ``[mining]``: scenario mining between rounds of the phases (none without the table)
+    mining: Mining = dataclasses.field(default_factory=lambda: Mining(rounds=0))
+    #: ``[[requirements]]`` tables (:func:`requirement_tables`), built into requirement objects with the problem
+    requirements: tuple[dict[str, Any], ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.name == "requirements":
+                if v:
+                    out[f.name] = [dict(t) for t in v]
+                continue
+            out[f.name] = dict(v) if isinstance(v, Mapping) else {k: getattr(v, k) for k in field_names(type(v))}
+        return out
+
+    def replace(self, **sections: Mapping[str, Any]) -> ExperimentConfig:
+        """A copy with some keys changed, e.g. ``replace(adam={"iterations": 5})``; validated."""
+        return from_dict(merge(self.to_dict(), {k: dict(v) for k, v in sections.items()}))
+
+
+def from_dict(data: Mapping[str, Any]) -> ExperimentConfig:
+    """Build a config; unknown sections/keys and wrong types are errors. The problem's own
+    table is checked when the problem is built (:func:`ctpg.runs.config.build`). ``[experiment] resolved``,
+    the mark of a resolved config (:data:`RESOLVED`), is accepted and is not part of the config."""
+    names = [f.name for f in dataclasses.fields(ExperimentConfig)]
+    hints = typing.get_type_hints(ExperimentConfig)
+    built: dict[str, Any] = {}
+    for sname, sdata in data.items():
+        if sname not in names:
+            raise ConfigError(f"unknown config section [{sname}]; known: {', '.join(names)} "
+                              f"(a problem's own settings go under [problem], e.g. [problem.{sname}])")
+        if sname == "problem":
+            built[sname] = coerce("problem", sdata, dict)
+        elif sname == "requirements":
+            built[sname] = requirement_tables(sdata)
+        else:
+            if sname == "experiment" and isinstance(sdata, Mapping) and RESOLVED in sdata:  # the mark, not a setting
+                coerce(f"experiment.{RESOLVED}", sdata[RESOLVED], bool)
+                sdata = {k: v for k, v in sdata.items() if k != RESOLVED}
+            built[sname] = section_from_dict(hints[sname], sdata, sname)
+    cfg = ExperimentConfig(**built)
+    _choice("experiment.dtype", cfg.experiment.dtype, ("float64", "float32"))
+    entry = BUILTIN.get(cfg.experiment.problem)
+    if entry is not None and cfg.experiment.case not in entry.cases:
+        raise ConfigError(f"experiment.case: unknown case {cfg.experiment.case!r} of {cfg.experiment.problem}; "
+                          f"known: {', '.join(entry.cases)}")
+    if entry is None and cfg.experiment.case:
+        raise ConfigError(f"experiment.case: {cfg.experiment.problem} is not a built-in problem and has no cases")
+    schedules = entry.schedules if entry is not None else ()
+    if cfg.experiment.schedule and cfg.experiment.schedule not in schedules:
+        raise ConfigError(f"experiment.schedule: unknown schedule {cfg.experiment.schedule!r} of {cfg.experiment.problem}; "
+                          f"known: {', '.join(schedules) or 'none (it ships no schedules)'}")
+    target = cfg.training.target_J
+    if target is not None and not math.isfinite(target):
+        raise ConfigError(f"training.target_J: must be a finite number, got {target!r}")
+    gradient_method(cfg)  # the gradient section's rules live in the method objects
+    return cfg
+
+
+#: The keys of a ``[[requirements]]`` table, by kind (``at`` and the common ones for both).
+REQUIREMENT_KEYS = {
+    "margins": ("gm_db", "pm_deg", "skew", "channel", "stability_margin"),
+    "poles": ("max_real", "min_damping", "max_frequency"),
+}
+_COMMON_REQUIREMENT_KEYS = ("kind", "at", "hard", "weight", "name")
+
+
+def requirement_tables(data: Any) -> tuple[dict[str, Any], ...]:
+    """``[[requirements]]`` tables checked for their shape: each a table with ``kind = "margins"`` or
+    ``"poles"``, the kind's keys (numbers; ``hard`` a boolean, ``name`` a string) and ``at``, a table
+    of grid axes for the system's operating points. The values themselves are checked by the
+    requirement objects when the problem is built (:func:`ctpg.runs.config.build_problem`)."""
+    if not isinstance(data, list) or not all(isinstance(t, Mapping) for t in data):
+        raise ConfigError("requirements: must be [[requirements]] tables (an array of tables), "
+                          f"got {type(data).__name__}")
+    out = []
+    for i, table in enumerate(data):
+        where = f"requirements[{i}]"
+        kind = table.get("kind")
+        if kind not in REQUIREMENT_KEYS:
+            raise ConfigError(f"{where}.kind: must be one of {', '.join(map(repr, REQUIREMENT_KEYS))}, got {kind!r}")
+        known = (*_COMMON_REQUIREMENT_KEYS, *REQUIREMENT_KEYS[kind])
+        unknown = sorted(set(table) - set(known))
+        if unknown:
+            raise ConfigError(f"unknown config key(s) {', '.join(f'{where}.{k}' for k in unknown)}; a {kind} requirement "
+                              f"takes: {', '.join(known)}")
+        for key, value in table.items():
+            if key in ("hard",):
+                coerce(f"{where}.{key}", value, bool)
+            elif key in ("name",):
+                coerce(f"{where}.{key}", value, str)
+            elif key == "channel":
+                coerce(f"{where}.{key}", value, int)
+            elif key != "kind" and key != "at":
+                coerce(f"{where}.{key}", value, float)
+        at = table.get("at")
+        if not isinstance(at, Mapping):
+            raise ConfigError(f"{where}.at: must be a table of operating-point grid axes, e.g. "
+                              f"at = {{ alpha_deg = [0.0, 2.0] }}, got {at!r}")
+        out.append({k: (dict(v) if isinstance(v, Mapping) else v) for k, v in table.items()})
+    return tuple(out)
+
+
+def _choice(key: str, value: str, choices: tuple[str, ...]) -> None:
+    if value not in choices:
+        raise ConfigError(f"{key}: must be one of {', '.join(repr(c) for c in choices)}, got {value!r}")
+
+
+def merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """``over`` merged into ``base``: tables recursively, other values replaced (:meth:`ExperimentConfig.replace`;
+    a user's file over a case, :func:`ctpg.runs.files.load`)."""
+    out = {k: dict(v) if isinstance(v, Mapping) else v for k, v in base.items()}
+    for k, v in over.items():
+        if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
+            out[k] = merge(out[k], v)
+        else:
+            out[k] = v
+    return out
