@@ -63,6 +63,9 @@ def test_a_run_stopped_inside_a_mining_round_resumes_with_the_same_rounds(proble
     assert mining["evaluations"] == 12 and [r["evaluations"] for r in mining["per_round"]] == [6, 6]
     assert mining["wall_s"] == pytest.approx(sum(r["wall_s"] for r in mining["per_round"]), rel=1e-12)
     assert [c["evaluations"] for c in full.state.mining_cost] == [6, 6]
+    # and in the history: each round's init iterate carries the mining spent so far (blank elsewhere)
+    history = list(csv.DictReader((d / "history.csv").open()))
+    assert [(int(r["iteration"]), r["mining_evaluations"]) for r in history if r["mining_evaluations"]] == [(7, "6.0"), (14, "12.0")]
     summ = json.loads((d / "summary.json").read_text())
     assert summ["mining"]["rounds"] == 2 and summ["mining"]["scenarios_added"] == 4
     assert summ["mining"]["round_start_iterations"] == [0, 7, 14]

@@ -67,7 +67,7 @@ class Driver:
             fwd_steps=ev.fwd_steps,
             bwd_steps=ev.bwd_steps,
             evaluations=st.evaluations,
-            extra=dict(ev.extra),
+            extra={**ev.extra, **_mining_columns(phase, st)},
         )
         self._t_iter, self.evals = now, 0
         st.history.append(rec)
@@ -81,3 +81,13 @@ class Driver:
         if self.target_J is not None and not ev.batch and ev.n_failed == 0 and not rank[1] and rank[2] <= self.target_J:
             self.reached = True
         return stop or self.reached
+
+
+def _mining_columns(phase: str, state: TrainState) -> dict[str, float]:
+    """The history columns of a mining round's first iterate (its ``init``): the single-scenario
+    evaluations and the seconds the mining searches spent so far (``TrainState.mining_cost``)."""
+    spent = getattr(state, "mining_cost", None)
+    if phase != "init" or not spent:
+        return {}
+    return {"mining_evaluations": float(sum(c["evaluations"] for c in spent)), "mining_s": float(sum(c["wall_s"] for c in spent))}
+
