@@ -272,3 +272,25 @@ def test_the_parsers_method_names_are_the_configs():
     from ctpg.runs import config
 
     assert options.METHOD_NAMES == config.METHOD_NAMES
+
+
+def test_refused_input_leaves_the_filesystem_as_it_was(tmp_path, capsys, monkeypatch):
+    """A bad search space or mining range is refused before any folder or file is made (falsify and validate
+    into their default ./falsification and ./validation, train into --out)."""
+    monkeypatch.chdir(tmp_path)
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[validation.ranges]\nlenght = [0.0, 1.0]\n")
+    for argv in (["falsify", "pendulum", "--gains", "5,0.5,1", "--budget", "4", "--config", str(bad), "--no-progress"],
+                 ["validate", "pendulum", "--gains", "5,0.5,1", "--samples", "4", "--config", str(bad), "--no-progress"]):
+        assert cli.main(argv) == 2
+        assert "validation.ranges: unknown name 'lenght'" in capsys.readouterr().err
+    mining = tmp_path / "mining.toml"
+    mining.write_text("[mining]\nranges = { lenght = [0.0, 1.0] }\n")
+    assert cli.main(["train", "pendulum", "--config", str(mining), "--out", str(tmp_path / "run"), "--no-progress"]) == 2
+    assert "mining.ranges: unknown name 'lenght'" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml", "mining.toml"]
+
+
+def test_analyse_takes_no_progress():
+    args = cli.parser().parse_args(["analyse", "runs/x", "--no-progress"])
+    assert args.no_progress and args.command == "analyse"

@@ -136,6 +136,8 @@ def train(
                 refuse_existing_run(out)
             assert cfg is not None
             built = _build(cfg)
+            if built.mining is not None:
+                built.mining.check(built.problem)  # a bad [mining] range name is refused before config.toml is written
             if primary and (resume_changes or not resume):
                 atomic_write_text(out / "config.toml", cfgmod.to_toml(cfg))
 
@@ -659,6 +661,8 @@ def validate_job(source: str, *, samples: int, seed: int, case: str | None = Non
     for i, c in enumerate(controllers):  # distinct labels for the table and the CSV columns
         if labels.count(c.label) > 1:
             controllers[i] = dataclasses.replace(c, label=f"{c.label}-{i}")
+    for c in controllers:
+        settings.space(c.problem)  # the uncertainty model is checked on every controller before anything is written
     out_dir = Path(out) if out is not None else default_out
     out_dir.mkdir(parents=True, exist_ok=True)
     controllers = [replayable(c, out_dir) for c in controllers]
@@ -716,6 +720,7 @@ def falsify_job(source: str, *, budget: int, seed: int = 0, case: str | None = N
         raise invalid(ValidationError, "falsify", "budget", "must be a positive integer", budget)
     ctrl, cfg, table, default_out = source_controller("falsify", source, case=case, config=config, gains=gains, params=params)
     settings = settings_for(ctrl.problem, cfg.experiment.problem, table)
+    space = settings.space(ctrl.problem)  # the search space is checked before anything is written
     out_dir = Path(out) if out is not None else default_out
     out_dir.mkdir(parents=True, exist_ok=True)
     ctrl = replayable(ctrl, out_dir)
@@ -730,7 +735,7 @@ def falsify_job(source: str, *, budget: int, seed: int = 0, case: str | None = N
             bar.set_postfix_str(f"worst cost {best:.4g}")
 
         try:
-            results.append(search(ctrl.problem, ctrl.p, ranges=settings, budget=budget, seed=seed, replay=ctrl.replay,
+            results.append(search(ctrl.problem, ctrl.p, ranges=space, budget=budget, seed=seed, replay=ctrl.replay,
                                   on_evaluation=on_evaluation))
         finally:
             bar.close()

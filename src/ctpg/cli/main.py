@@ -246,7 +246,7 @@ def cmd_analyse(args: argparse.Namespace) -> int:
 
     grid = cfgmod.read_grid(args.grid) if args.grid else None
     res = jobs.analyse_run(args.run_dir, out=args.out, compare=args.compare or (), grid=grid, gains=Gains(args.gains),
-                           progress=not args.json)
+                           progress=not (args.json or args.no_progress))
     if args.json:
         _print_json({"points": [{k: v for k, v in p.items() if k != "poles"} for p in res["points"]], "worst": res["worst"],
                      "cases": {name: {"worst": c["worst"], "worst_in_envelope": c["worst_in_envelope"]}
@@ -405,6 +405,7 @@ def parser() -> argparse.ArgumentParser:
                    "(an unknown axis is refused with the problem's axes)")
     p.add_argument("--compare", nargs="+", metavar="[LABEL=]RUN_DIR",
                    help="other runs of the problem to analyse beside it (the constant case), named LABEL or by their config's case")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--gains", choices=("frozen", "scheduled"), default="frozen",
                    help="frozen (default): the gains held at each point's value, the classical frozen-point analysis; "
                         "scheduled: also linearise the schedule's dependence on the scheduling variables")
