@@ -294,3 +294,23 @@ def test_refused_input_leaves_the_filesystem_as_it_was(tmp_path, capsys, monkeyp
 def test_analyse_takes_no_progress():
     args = cli.parser().parse_args(["analyse", "runs/x", "--no-progress"])
     assert args.no_progress and args.command == "analyse"
+
+
+def test_a_run_that_misses_a_hard_requirement_says_so_and_exits_3(tmp_path, capsys, monkeypatch):
+    """The last lines name the requirement, its violating points and its largest constraint value; exit status 3
+    tells a script this run from one that met its requirements (0) or was interrupted (130)."""
+    from ctpg.cli import jobs
+
+    summary = {"final_J": 0.057463, "best_J": 0.057463, "iterations": 12, "total_wall_s": 1.0, "compile_s": 1.0,
+               "per_iteration_s": 0.1, "iterations_with_failures": 0, "function_evaluations": 20, "interrupted": False,
+               "stopped_at_iteration": 11,
+               "requirements": {"margins": {"hard": True, "points": 45, "worst": 391.2, "violations": 9, "met": False},
+                                "soft_poles": {"hard": False, "points": 45, "worst": 0.5, "violations": 3, "met": False}}}
+    monkeypatch.setattr(jobs, "train", lambda *a, **k: summary)
+    assert cli.main(["train", "pendulum", "--out", str(tmp_path / "r"), "--no-progress"]) == cli.EXIT_REQUIREMENT_UNMET == 3
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == ("hard requirement margins NOT met: 9 of 45 points violate it (largest constraint value 391.2; "
+                       "<= 0 meets it); exit status 3")
+    assert not any("soft_poles" in line for line in err)  # a soft requirement is a penalty, not a promise
+    summary["requirements"]["margins"].update(violations=0, met=True, worst=-0.5)
+    assert cli.main(["train", "pendulum", "--out", str(tmp_path / "r"), "--no-progress"]) == 0

@@ -74,6 +74,8 @@ def _run_name(problem: str) -> str:
 EXIT_INTERRUPTED = 130
 #: Exit status of a process of a multi-process run whose peers stopped or could not be reached.
 EXIT_LOST_PROCESS = 1
+#: Exit status of a training run that finished without meeting a hard requirement (the run directory is complete).
+EXIT_REQUIREMENT_UNMET = 3
 
 
 def _refuse_resume_flags(args: argparse.Namespace) -> dict[str, dict[str, Any]]:
@@ -141,7 +143,22 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(f"stopped at iteration {summ['stopped_at_iteration']}; resume with: "
               f"ctpg train {args.problem} --resume --out {out}", file=sys.stderr)
         return EXIT_INTERRUPTED
-    return 0
+    unmet = unmet_requirements(summ)
+    for line in unmet:
+        print(line, file=sys.stderr)
+    return EXIT_REQUIREMENT_UNMET if unmet else 0
+
+
+def unmet_requirements(summary: dict[str, Any]) -> list[str]:
+    """One line per hard requirement a finished run did not meet at its final iterate (``summary.json``'s
+    ``requirements``): its name, how many of its points violate it, and its worst constraint value."""
+    lines = []
+    for name, r in (summary.get("requirements") or {}).items():
+        if r.get("hard") and not r.get("met"):
+            worst = "none" if r.get("worst") is None else format(r["worst"], ".6g")
+            lines.append(f"hard requirement {name} NOT met: {r['violations']} of {r['points']} points violate it "
+                         f"(largest constraint value {worst}; <= 0 meets it); exit status {EXIT_REQUIREMENT_UNMET}")
+    return lines
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
