@@ -125,3 +125,13 @@ def test_the_command_line_writes_the_report_and_names_bad_input(tmp_path, capsys
     assert "falsify.budget: must be a positive integer" in capsys.readouterr().err
     assert cli.main(["falsify", str(out), "--budget", "3"]) == 2  # a folder that is not a run: a problem name
     assert capsys.readouterr().err.count("\n") == 1
+
+
+def test_a_parameter_range_outside_the_plant_is_a_validation_error_for_either_form():
+    from ctpg.signoff.montecarlo import ValidationSettings
+    from ctpg.systems.pendulum import pendulum_problem as pend
+
+    prob = pend()
+    for ranges in ({"mass_scale": [-0.5, 1.0]}, ValidationSettings(ranges={"mass_scale": [-0.5, 1.0]})):
+        with pytest.raises(ValidationError, match=r"mass_scale: must be > 0"):
+            falsify(prob, prob.p0, ranges=ranges, budget=4)

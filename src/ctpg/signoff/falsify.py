@@ -200,10 +200,8 @@ def _space(problem: Problem, ranges: Mapping[str, Sequence[float]] | ValidationS
     """The search space of ``ranges``: a space as given, a validation model's (``validation.ranges``), or a table's."""
     if isinstance(ranges, SearchSpace):
         return ranges
-    if isinstance(ranges, ValidationSettings):
-        return ranges.space(problem)
-    try:
-        return SearchSpace.of(problem, ranges, "falsify.ranges")
+    try:  # a plant-parameter bound outside the plant's is the search's error, as before the space existed
+        return ranges.space(problem) if isinstance(ranges, ValidationSettings) else SearchSpace.of(problem, ranges, "falsify.ranges")
     except ProblemError as exc:
         raise ValidationError(str(exc)) from None
 
