@@ -14,11 +14,16 @@ os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
 # once (the small pendulum's training step, say) is loaded, not compiled again, by the next test
 # or process that builds the same one. The same compiled code either way: no result changes
 # (tests/test_faults.py alone: 209 s without, 171 s with it).
+# CTPG_CACHE_DIR points the CLI's own cache there too, never at the user's ~/.cache/ctpg.
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _JAX_CACHE = tempfile.mkdtemp(prefix="ctpg-tests-jax-cache-")
     atexit.register(shutil.rmtree, _JAX_CACHE, ignore_errors=True)  # by the process that made it
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _JAX_CACHE
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+os.environ["CTPG_CACHE_DIR"] = os.environ["JAX_COMPILATION_CACHE_DIR"]
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
+# As the CLI does (ctpg.solve.cache): equinox's run-time checks as NaN, not host callbacks, so that
+# the simulations on a saved time grid (simulate, validate) can be cached too.
+os.environ.setdefault("EQX_ON_ERROR", "nan")
 
 import jax
 

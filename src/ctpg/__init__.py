@@ -16,7 +16,7 @@ its module the first time it is used (PEP 562), so that the command-line tool (w
 package) answers ``ctpg --help`` or an argument error without loading JAX, and a script that uses
 only the model and the solve layers never loads plotting, files or the command line. Process-wide
 settings belong to the command-line tool (:mod:`ctpg.cli.main`) or to the user
-(:func:`set_dtype`).
+(:func:`set_dtype`, :func:`enable_compilation_cache`).
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
     "ctpg.optimise.phases": ("BFGS", "AbstractPhase", "Adam"),
     "ctpg.optimise.records": ("Evaluation", "Record", "StopReason", "TrainResult", "TrainState"),
     "ctpg.optimise.tune": ("AbstractObserver", "tune"),
+    "ctpg.solve.cache": ("enable_compilation_cache",),
     "ctpg.solve.ensemble": ("Ensemble", "EnsembleResult"),
     "ctpg.solve.forward": ("ScenarioResult",),
     "ctpg.solve.gradients": ("AbstractGradientMethod", "Backsolve", "Direct", "Euler", "GradientMethod", "Interpolating",

@@ -37,6 +37,30 @@ def _host_devices() -> None:
         os.environ["XLA_FLAGS"] = f"{flags} --xla_force_host_platform_device_count={n}".strip()
 
 
+def _compilation_cache() -> None:
+    """JAX's persistent compilation cache on for this command (:mod:`ctpg.solve.cache`: where, and why
+    ``EQX_ON_ERROR=nan``), through JAX's and equinox's environment variables, which they read when
+    imported (so this runs before either is). The user's own ``JAX_COMPILATION_CACHE_DIR`` and
+    ``EQX_ON_ERROR`` are kept unless ``CTPG_CACHE_DIR`` is set; a folder that cannot be made
+    leaves the cache off with a one-line notice."""
+    from ctpg.solve import cache
+
+    os.environ.setdefault("EQX_ON_ERROR", "nan")
+    if cache.ENV not in os.environ and "JAX_COMPILATION_CACHE_DIR" in os.environ:
+        return
+    where = cache.default_cache_dir()
+    os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
+    if where is None:
+        return
+    try:
+        where.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"ctpg: compilation cache off: {_one_line(os_error_text(exc))}", file=sys.stderr)
+        return
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = str(where)
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", str(cache.MIN_COMPILE_TIME_S))
+
+
 def _config(args: argparse.Namespace) -> Any:
     from ctpg.cli import jobs
     from ctpg.runs import config as cfgmod
@@ -507,6 +531,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(_joined_values(sys.argv[1:] if argv is None else argv))
     args.argv = list(sys.argv[1:] if argv is None else argv)
     _host_devices()
+    _compilation_cache()
     who = args.command
     try:
         launch = options.launch(args) if hasattr(args, "coordinator") else None

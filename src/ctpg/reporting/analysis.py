@@ -11,7 +11,6 @@ from typing import Any
 
 import numpy as np
 
-from ctpg.reporting.figures import new_figure, save
 from ctpg.reporting.files import atomic_write_text, write_json
 from ctpg.reporting.text import fmt
 from ctpg.signoff.margins import CSV_KEYS, GM_REF_DB, PM_REF_DEG, Analysis
@@ -52,6 +51,8 @@ def _csv(analysis: Analysis) -> str:
 def _figures(analysis: Analysis, out: Path) -> list[Path]:
     """Margin maps (GM and PM over the map's x/y axes, one column per panel value) and pole maps, per case
     (each on its own operating points)."""
+    from ctpg.reporting.figures import new_figure, save  # matplotlib only when figures are drawn
+
     envelope = analysis.envelope
     paths = []
     for case in analysis.cases:

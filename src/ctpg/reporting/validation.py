@@ -13,7 +13,6 @@ import numpy as np
 
 from ctpg.errors import ValidationError
 from ctpg.model.scenarios import Scenarios
-from ctpg.reporting import figures as fig
 from ctpg.reporting.files import atomic_write_text
 from ctpg.reporting.text import fmt as _fmt
 from ctpg.signoff.montecarlo import Controller, ControllerSummary, Results, Validation, ValidationSettings
@@ -166,6 +165,8 @@ def report_markdown(summaries: Sequence[ControllerSummary], settings: Validation
 def figures(out: Path, scen: Scenarios, results: Sequence[Results], settings: ValidationSettings,
             worst: Sequence[tuple[Controller, np.ndarray]]) -> list[Path]:
     """Metric CDFs, cost over the envelope (failures marked) and the worst time histories."""
+    from ctpg.reporting import figures as fig  # matplotlib only when figures are drawn
+
     out.mkdir(parents=True, exist_ok=True)
     paths: list[Path] = []
     names = ["cost", *results[0].metrics]

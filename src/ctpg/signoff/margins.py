@@ -21,7 +21,6 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
-import control
 import numpy as np
 
 from ctpg.model.checks import invalid, require
@@ -98,6 +97,8 @@ def margins(L: Any) -> LoopMargins:
     and ``gm_db``). A margin that is infinite (no crossover) is ``None``, as is its frequency.
     Returns a :class:`LoopMargins`. Raises :class:`AnalysisError` for a loop that is not SISO.
     """
+    import control  # where it is needed: importing python-control takes about 1 s
+
     if not isinstance(L, control.LTI):
         raise invalid(AnalysisError, "margins", "L", "must be a python-control LTI system", type(L).__name__)
     require(L.ninputs == 1 and L.noutputs == 1, AnalysisError, "margins", "L", "must be SISO (one loop)", (L.noutputs, L.ninputs))

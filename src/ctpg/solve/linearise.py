@@ -31,9 +31,8 @@ from __future__ import annotations
 import dataclasses
 import enum
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import control
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -41,6 +40,9 @@ import numpy as np
 from ctpg.model.checks import invalid, require
 from ctpg.model.points import AnalysisError
 from ctpg.solve.compiled import compiled
+
+if TYPE_CHECKING:  # python-control is imported where a function needs it (about 1 s)
+    import control
 
 Array = jax.Array
 
@@ -113,6 +115,8 @@ def kept_rows(problem: Any, hold: Sequence[str | int]) -> tuple[np.ndarray, np.n
 
 def _ss(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray) -> control.StateSpace:
     """A continuous-time ``control.StateSpace`` (zero states allowed: a static gain)."""
+    import control
+
     A, B, C, D = (np.asarray(m, float) for m in (A, B, C, D))
     return control.ss(A, B.reshape(A.shape[0], D.shape[1]), C.reshape(D.shape[0], A.shape[0]), D)
 
@@ -138,9 +142,13 @@ class Linearisation:
 
     @property
     def closed_loop(self) -> control.StateSpace:
+        import control
+
         return control.feedback(self.plant, self.controller, sign=1)
 
     def _loop(self, G: control.StateSpace, channel: int, what: str) -> control.StateSpace:
+        import control
+
         n = G.ninputs
         require(isinstance(channel, int | np.integer) and 0 <= channel < n, AnalysisError, "Linearisation", what,
                 f"channel must be an integer in [0, {n})", channel)
@@ -152,11 +160,15 @@ class Linearisation:
     def loop_at_input(self, channel: int = 0) -> control.StateSpace:
         """The loop broken at plant input ``channel`` (the other inputs' loops closed): ``L = -C(s) P(s)``
         seen from that input, so that the closed loop is ``1/(1 + L)``."""
+        import control
+
         return self._loop(control.series(self.plant, self.controller), channel, "loop_at_input")
 
     def loop_at_output(self, channel: int = 0) -> control.StateSpace:
         """The loop broken at plant output ``channel`` (the other outputs fed back): ``L = -P(s) C(s)`` there.
         Meaningful where the controller uses that output in a single loop (e.g. a rate loop)."""
+        import control
+
         return self._loop(control.series(self.controller, self.plant), channel, "loop_at_output")
 
 
