@@ -161,6 +161,22 @@ def test_import_ctpg_is_light():
     assert out.stdout.strip() == "[]"
 
 
+SIMULATE_ONLY = """
+import sys
+from ctpg.cli.main import main
+assert main(["simulate", "pendulum", "--gains", "5,0.5,1", "--scenario", "theta0=0.5,theta_ref=0"]) == 0
+heavy = ("control", "matplotlib", "scipy.stats", "jax2onnx", "onnxruntime")
+print([m for m in sys.modules if any(m == h or m.startswith(h + ".") for h in heavy)], file=sys.stderr)
+"""
+
+
+def test_a_command_imports_control_matplotlib_and_scipy_stats_only_where_needed():
+    """``ctpg simulate`` without figures loads no python-control, matplotlib, scipy.stats or ONNX (over 1 s of CPU
+    for each process that would)."""
+    out = subprocess.run([sys.executable, "-c", SIMULATE_ONLY], capture_output=True, text=True, check=True)
+    assert out.stderr.strip().splitlines()[-1] == "[]"
+
+
 SIDE_EFFECTS = """
 import json, os, signal, sys
 env, sigint, sigterm, before = dict(os.environ), signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM), set(sys.modules)
