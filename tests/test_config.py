@@ -269,3 +269,26 @@ def test_compare_of_a_resolved_config_keeps_the_run_s_values(tmp_path, pendulum_
     assert ctrl.label == "old" and ctrl.problem.solver.max_steps == problem.solver.max_steps != 77
     assert jobs.source_controller("validate", "pendulum", case=None, config=str(saved), gains=None,
                                   params=None)[1].solver.max_steps is None
+
+
+@pytest.mark.parametrize("section, table, message", [
+    ("mining", {"ranges": {"theta0": [0.0, float("inf")]}},
+     r"^mining\.ranges\.theta0: must be \[low, high\], two finite numbers, got \[0\.0, inf\]$"),
+    ("mining", {"ranges": {"theta0": [1.0, 0.0]}}, r"^mining\.ranges\.theta0: is empty: needs low < high, got \[1\.0, 0\.0\]$"),
+    ("mining", {"ranges": {"theta0": "wide"}}, r"^mining\.ranges\.theta0: must be \[low, high\], two finite numbers, got 'wide'$"),
+    ("mining", {"add": 0}, r"^mining\.add: must be an integer >= 1, got 0$"),
+    ("validation", {"ranges": {"theta0": [0.0, float("nan")]}},
+     r"^validation\.ranges\.theta0: must be \[low, high\], two finite numbers, got \[0\.0, nan\]$"),
+    ("validation", {"ranges": {"theta0": [0.5, 0.5]}}, r"^validation\.ranges\.theta0: is empty: needs low < high"),
+    ("validation", {"chunk": 0}, r"^validation\.chunk: must be >= 1, got 0$"),
+])
+def test_a_bad_range_is_named_by_its_whole_key_path(section, table, message):
+    """#36 item 8: a bad entry of ``[mining.ranges]`` or ``[validation.ranges]`` is named with ``.ranges`` (the
+    section's re-wording of the object's error kept only the section and the entry: ``mining.theta0``)."""
+    from ctpg.signoff.montecarlo import ValidationSettings
+
+    with pytest.raises(ConfigError, match=message):
+        if section == "mining":
+            cfgmod.from_dict({"experiment": {"problem": "pendulum", "case": "default"}, "mining": table})
+        else:
+            ValidationSettings().merged(table)

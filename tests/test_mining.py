@@ -130,3 +130,23 @@ def test_an_unknown_range_name_is_refused_before_training_starts(problem, tmp_pa
     assert cli.main(["train", "pendulum", "--config", str(cfg), "--out", str(out), "--no-progress", "--no-figures"]) == 2
     assert "mining.ranges: unknown name 'theta_typo'" in capsys.readouterr().err
     assert not (out / "history.csv").exists()
+
+
+@pytest.mark.parametrize("table, message", [
+    ("theta0 = [0.0, inf]", "mining.ranges.theta0: must be [low, high], two finite numbers, got [0.0, inf]"),
+    ("theta0 = [1.0, 0.0]", "mining.ranges.theta0: is empty: needs low < high, got [1.0, 0.0]"),
+    ("mass_scale = [-1.0, 2.0]", "mining.ranges.mass_scale: must be > 0, got -1"),
+])
+def test_a_bad_mining_range_is_refused_by_its_key_before_anything_is_made(tmp_path, capsys, table, message):
+    """#36 items 7 and 8: an infinite (or empty) range is refused when the config is read, a plant-parameter range
+    outside the plant's before the run directory is made; each named by its key path, in a file without a
+    [validation] table, and the file system is left as it was (no half-made run for --resume to stumble on)."""
+    from ctpg.cli import main as cli
+
+    cfg = tmp_path / "m.toml"
+    cfg.write_text(f"[mining]\nrounds = 1\n[mining.ranges]\n{table}\n")
+    out = tmp_path / "run"
+    assert cli.main(["train", "pendulum", "--config", str(cfg), "--out", str(out), "--no-progress", "--no-figures"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.endswith(f"error: {message}") and "validation" not in err
+    assert [p.name for p in tmp_path.iterdir()] == ["m.toml"]

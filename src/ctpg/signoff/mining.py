@@ -93,16 +93,17 @@ class Mining(AbstractMining):
 def rows(problem: Problem, points: Sequence[Mapping[str, float]], seen: Sequence[Mapping[str, Any]],
          where: str = "mining.ranges") -> list[dict[str, Any]]:
     """Mined rows (:mod:`ctpg.optimise.mining`) of the scenarios at ``points``: a training label a point
-    does not name is held where the set's build holds it (its median over the set)."""
+    does not name is held where the search held it (:attr:`ctpg.signoff.space.SearchSpace.held`: its
+    median over the set, a plant parameter its nominal value, as the search flew it), so that the
+    row's ``labels`` name the scenario that its ``x0``, ``r`` and ``params`` make."""
     if not points:
         return []
     space = SearchSpace(problem, {k: (float(pt[k]), float(pt[k])) for pt in points[:1] for k in pt}, where)
-    sc = problem.scenarios
-    held = {k: float(np.median(v)) for k, v in sc.labels.items()}
     out = []
     for pt, w in zip(points, seen):
         x0, r = space.build(pt)
+        full = space.full_point(pt)
         out.append({"values": dict(pt), "cost": float(w["cost"]), "status": w["status"], "x0": list(x0), "r": list(r),
-                    "labels": {k: float(pt.get(k, held[k])) for k in sc.labels},
+                    "labels": {k: full[k] for k in problem.scenarios.labels},
                     "params": {k: float(v) for k, v in pt.items() if space.roles[k][0] == "param"}})
     return out

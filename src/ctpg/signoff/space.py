@@ -8,14 +8,16 @@ A name resolves, in this order, to
 - a **plant parameter** (``theta``, :class:`ctpg.PlantParameters`),
 - a **scenario label** of the problem's training set (passed through the set's ``build``, which
   makes ``x_0`` and ``r``; a plant parameter that is also a label, as the template's
-  ``mass_scale``, is a parameter here and the set's ``build`` still sees it),
+  ``mass_scale``, is a parameter here and the set's ``build`` still sees it, as every label),
 - a **plant-state** name (that entry of ``x_0``), or
 - a **reference** name (that entry of ``r``).
 
 Anything else is refused, naming the known names. The training labels a space does not search
-are **held** at the median of their training values (:attr:`SearchSpace.held`);
-:meth:`SearchSpace.full_point` gives a point with them, so that a scenario found in the space can
-be rebuilt from its labels alone (the replay lines of the command-line tool).
+are **held** (:attr:`SearchSpace.held`): a label at the median of its training values, a label that
+is a plant parameter at the plant's nominal value (where a space does not vary a parameter, the
+search flies the nominal plant). :meth:`SearchSpace.full_point` gives a point with them, so that a
+scenario found in the space is named by every label at the value the search used and can be
+rebuilt from its labels alone (the replay lines of the command-line tool, the rows mining adds).
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ import numpy as np
 
 from ctpg.errors import ValidationError
 from ctpg.model.checks import require
-from ctpg.model.problem import Problem
+from ctpg.model.problem import Problem, ProblemError
 from ctpg.model.scenarios import Scenarios
 
 #: The roles a name of a search space can have.
@@ -40,16 +42,36 @@ def check_ranges(ranges: Mapping[str, Any], where: str) -> dict[str, tuple[float
     """``ranges`` (name -> ``[low, high]``) as bounds, each two finite numbers with ``low < high``.
 
     Raises:
-        ValidationError: naming ``where.name`` and the bad value.
+        ValidationError: naming ``where.name`` and the bad value. Its owner is the first part of
+        ``where`` (the section), its field the rest (``ranges.theta0``), so that a config section
+        that re-words the error with its own key path (:func:`ctpg.model.checks.section_from_dict`)
+        keeps ``.ranges``: ``mining.ranges.theta0``, not ``mining.theta0``.
     """
     out = {}
     for name, rng in ranges.items():
         ok = (isinstance(rng, Sequence) and not isinstance(rng, str) and len(rng) == 2
               and all(isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) for v in rng))
-        require(ok, ValidationError, where, name, "must be [low, high], two finite numbers", rng)
-        require(rng[0] < rng[1], ValidationError, where, name, "is empty: needs low < high", list(rng))
+        _require(ok, where, name, "must be [low, high], two finite numbers", rng)
+        _require(rng[0] < rng[1], where, name, "is empty: needs low < high", list(rng))
         out[name] = (float(rng[0]), float(rng[1]))
     return out
+
+
+def key_path(where: str, name: str) -> str:
+    """The key of the entry ``name`` of the table at ``where``: ``mining.ranges.theta0``; after a
+    command-line option, ``--scenario theta0``."""
+    return f"{where} {name}" if where.startswith("-") else f"{where}.{name}"
+
+
+def _require(ok: bool, where: str, name: str, reason: str, value: Any) -> None:
+    """:func:`ctpg.model.checks.require` for the entry ``name`` of the table at the key path ``where``:
+    owner the section (``where``'s first part), field the rest and ``name`` (``ranges.theta0``)."""
+    if ok:
+        return
+    if where.startswith("-"):
+        raise ValidationError(f"{key_path(where, name)}: {reason}, got {value!r}")
+    owner, _, rest = where.partition(".")
+    require(ok, ValidationError, owner, f"{rest}.{name}" if rest else name, reason, value)
 
 
 def roles(problem: Problem, names: Sequence[str], where: str) -> dict[str, tuple[str, int]]:
@@ -93,7 +115,8 @@ class SearchSpace:
         bounds: name -> ``(low, high)``, in the order given.
         where: the key path of the table the space came from, for error messages.
         roles: name -> ``(role, index)`` (:func:`roles`).
-        held: the training labels the space does not search -> the median of their training values.
+        held: the training labels the space does not search -> the value the search holds them at: the
+            median of their training values, or for a plant parameter, its nominal value.
     """
 
     problem: Problem
@@ -105,16 +128,16 @@ class SearchSpace:
     def __post_init__(self) -> None:
         object.__setattr__(self, "bounds", {k: (float(lo), float(hi)) for k, (lo, hi) in self.bounds.items()})
         for k, (lo, hi) in self.bounds.items():
-            require(math.isfinite(lo) and math.isfinite(hi) and lo <= hi, ValidationError, self.where, k,
-                    "must be [low, high], two finite numbers with low <= high", [lo, hi])
+            _require(math.isfinite(lo) and math.isfinite(hi) and lo <= hi, self.where, k,
+                     "must be [low, high], two finite numbers with low <= high", [lo, hi])
         role_of = roles(self.problem, list(self.bounds), self.where)
         object.__setattr__(self, "roles", role_of)
-        params = [k for k in self.bounds if role_of[k][0] == "param"]
-        for end in (0, 1):
-            self.problem.parameters.check({k: self.bounds[k][end] for k in params}, self.where)
-        sc = self.problem.scenarios
-        labels = self._built_labels()
-        object.__setattr__(self, "held", {k: float(np.median(sc.labels[k])) for k in labels if k not in self.bounds})
+        for k in (k for k in self.bounds if role_of[k][0] == "param"):
+            try:
+                self.problem.parameters.check({k: list(self.bounds[k])})
+            except ProblemError as exc:  # "plant parameter mass_scale: must be > 0, got -1", as the key path
+                raise ValidationError(f"{key_path(self.where, k)}: {str(exc).partition(': ')[2]}") from None
+        object.__setattr__(self, "held", self._held())
 
     @classmethod
     def of(cls, problem: Problem, ranges: Mapping[str, Any], where: str) -> SearchSpace:
@@ -136,10 +159,14 @@ class SearchSpace:
         """The names that are plant parameters."""
         return tuple(k for k in self.bounds if self.roles[k][0] == "param")
 
-    def _built_labels(self) -> list[str]:
-        """The training labels the set's ``build`` takes (its plant parameters aside)."""
-        sc = self.problem.scenarios
-        return [k for k in sc.labels if k not in self.problem.parameters.names] if sc.build is not None else []
+    def _held(self) -> dict[str, float]:
+        """The training labels not in the space, at their held values (class docstring), in the set's order.
+        (A set without ``build`` has no labels to hold: its scenarios are not rebuilt from them.)"""
+        sc, pars = self.problem.scenarios, self.problem.parameters
+        if sc.build is None:
+            return {}
+        nominal = dict(zip(pars.names, (float(v) for v in pars.nominal)))
+        return {k: nominal[k] if k in nominal else float(np.median(sc.labels[k])) for k in sc.labels if k not in self.bounds}
 
     def full_point(self, point: Mapping[str, float]) -> dict[str, float]:
         """``point`` with every held training label added at its held value (so that the scenario is
@@ -149,9 +176,8 @@ class SearchSpace:
     def build(self, point: Mapping[str, float]) -> tuple[list[float], list[float]]:
         """``(x0, r)`` of the scenario at ``point`` (the space's names; the held labels at their values)."""
         sc = self.problem.scenarios
-        labels = self._built_labels()
-        if labels:
-            x0, r = sc.build({k: float(point.get(k, self.held.get(k, np.nan))) for k in labels})  # type: ignore[misc]
+        if sc.build is not None and sc.labels:  # every label, as the set's grid passes them (plant parameters too)
+            x0, r = sc.build({k: float(point[k]) if k in point else self.held[k] for k in sc.labels})
         else:
             x0, r = sc.x0[0], sc.r[0]
         x0, r = [float(v) for v in x0], [float(v) for v in np.ravel(r)]
