@@ -193,7 +193,7 @@ at = { alpha_deg = [0.0, 2.0], mach = [2.4], h = [5000.0] }
      r"unknown config key\(s\) requirements\[0\].gm_db; a poles requirement takes"),
     ('kind = "margins"\ngm_db = 6.0\npm_deg = 30.0', r"requirements\[0\].at: must be a table of operating-point grid axes"),
     ('kind = "margins"\ngm_db = "six"\npm_deg = 30.0\nat = { h = [5000.0] }', r"requirements\[0\].gm_db"),
-    ('kind = "margins"\ngm_db = 6.0\npm_deg = 95.0\nat = { h = [5000.0] }', r"requirements\[0\]: Margins.pm_deg: must lie in \(0, 90\)"),
+    ('kind = "margins"\ngm_db = 6.0\npm_deg = 95.0\nat = { h = [5000.0] }', r"requirements\[0\].pm_deg: must lie in \(0, 90\) deg, got 95"),
     ('kind = "margins"\ngm_db = 6.0\npm_deg = 30.0\nat = { height = [5000.0] }', r"requirements\[0\].at: .*unknown axis \['height'\]"),
 ])
 def test_requirement_tables_are_checked_by_name(tmp_path, table, message):
@@ -307,3 +307,110 @@ def test_a_run_with_hard_requirements_resumes_with_the_same_rounds(tmp_path):
     assert [(r.J, r.evaluations, r.extra) for r in rest.history] == [(r.J, r.evaluations, r.extra) for r in full.history]
     np.testing.assert_array_equal(rest.params_final, full.params_final)
     assert rest.state.multipliers.round == full.state.multipliers.round and rest.state.multipliers.mu == full.state.multipliers.mu
+
+
+# ---------------------------------------------------------------- impossible, empty and contradictory requirements
+def test_margins_no_loop_can_meet_are_refused_naming_the_margin():
+    """A loop broken at a plant input is strictly proper (the output does not depend on the input), so its disk margin
+    is at most 2/(1 + skew); margins that need that much are refused, naming the one that does it. Before, 10000 dB
+    overflowed into a NaN disk that ended the run with a traceback (NaN in problem.json)."""
+    assert disk_for(80.0, 30.0) == pytest.approx(2 * (1e4 - 1) / (1e4 + 1), rel=1e-14)  # large but below 2: tuned, reported
+    with pytest.raises(RequirementError, match=r"^Margins.gm_db: no loop can meet 10000 dB and 30 deg \(skew 0\): they need a "
+                                               r"disk margin of 2 = 2/\(1 \+ skew\) or more"):
+        disk_for(10000.0, 30.0)
+    with pytest.raises(RequirementError, match=r"^Margins.gm_db: no loop can meet 400 dB"):
+        ctpg.Margins(400.0, 30.0, at=POINT)
+    with pytest.raises(RequirementError, match=r"^Margins.gm_db: .*disk margin of 1.33333 = 2/\(1 \+ skew\)"):
+        disk_for(400.0, 30.0, 0.5)
+    assert disk_for(6.0, 30.0, 0.5) < 2 / 1.5  # what can be met still is (test_the_disk_for_a_gain_and_phase_margin)
+
+
+def test_contradictory_pole_bounds_are_refused():
+    """|lambda| >= -Re(lambda): a pole left of max_real = -10 is faster than max_frequency = 5 allows."""
+    with pytest.raises(RequirementError, match=r"^Poles.max_real: contradicts max_frequency: a pole with Re <= max_real has "
+                                               r"\|lambda\| >= -max_real > max_frequency = 5, got -10.0$"):
+        ctpg.Poles(max_real=-10.0, max_frequency=5.0, at=POINT)
+    two = ctpg.OperatingPoints(t=[0.0, 0.0], s=np.zeros((2, 3)), r=np.zeros((2, 1)))
+    with pytest.raises(RequirementError, match=r"\(at 1 of 2 points, e.g. max_real -10 with max_frequency 5\)"):
+        ctpg.Poles(max_real=np.array([-1.0, -10.0]), max_frequency=5.0, at=two)
+    assert ctpg.Poles(max_real=-5.0, max_frequency=5.0, at=POINT).constraint_names() == ("max_real", "max_frequency")  # -5 meets both
+
+
+PENDULUM = {"experiment": {"problem": "pendulum", "case": "default"}}
+
+
+@pytest.mark.parametrize("tables, message", [
+    ([{}], r"^requirements\[0\].kind: must be one of 'margins', 'poles', got None$"),
+    ([{"kind": "poles", "at": {}}], r"^requirements\[0\]: a poles requirement needs at least one of max_real, min_damping, "
+                                    r"max_frequency; none given$"),
+    ([{"kind": "margins", "gm_db": 6.0, "at": {}}], r"^requirements\[0\].pm_deg: a margins requirement needs gm_db and pm_deg; "
+                                                    r"pm_deg missing$"),
+    ([{"kind": "margins", "gm_db": 1e4, "pm_deg": 30.0, "at": {}}], r"^requirements\[0\].gm_db: no loop can meet 10000 dB"),
+    ([{"kind": "margins", "gm_db": 6.0, "pm_deg": 90.0, "at": {}}], r"^requirements\[0\].pm_deg: must lie in \(0, 90\) deg, got 90.0$"),
+    ([{"kind": "margins", "gm_db": -6.0, "pm_deg": 30.0, "at": {}}], r"^requirements\[0\].gm_db: must be > 0 dB, got -6.0$"),
+    ([{"kind": "poles", "max_real": -10.0, "max_frequency": 5.0, "at": {}}], r"^requirements\[0\].max_real: contradicts max_frequency"),
+    ([{"kind": "poles", "min_damping": 1.5, "at": {}}], r"^requirements\[0\].min_damping: must lie in \[0, 1\), got 1.5$"),
+    ([{"kind": "poles", "max_frequency": 0.0, "at": {}}], r"^requirements\[0\].max_frequency: must be > 0, got 0.0$"),
+    ([{"kind": "poles", "max_real": 0.0, "weight": 0.0, "hard": False, "at": {}}], r"^requirements\[0\].weight: must be a number > 0"),
+    ([{"kind": "poles", "max_real": 0.0, "at": {}}, {"kind": "margins", "gm_db": 6.0, "pm_deg": 30.0, "skew": 1.0, "at": {}}],
+     r"^requirements\[1\].skew: must lie in \(-1, 1\), got 1.0$"),
+    ([{"kind": "poles", "max_real": 0.0, "name": "a", "at": {}}, {"kind": "margins", "gm_db": 6.0, "pm_deg": 30.0, "name": "a",
+                                                                  "at": {}}], r"^requirements: two are named 'a'"),
+])
+def test_empty_impossible_and_contradictory_tables_are_refused_when_the_config_is_read(tables, message):
+    """#36 item 10: each a named error when the config is read, before a problem, a trim or a run directory is made
+    (before: a missing pm_deg was a TypeError's wording, the values were checked only after the system's trim)."""
+    from ctpg.runs.config import ConfigError, from_dict
+
+    with pytest.raises(ConfigError, match=message):
+        from_dict({**PENDULUM, "requirements": tables})
+
+
+LAG_SYSTEM = """
+import ctpg
+from ctpg.systems.linear import lag_problem
+
+
+def points(problem, p, grid=None):
+    return ctpg.OperatingPoints(t=[0.0], s=[[0.0, 0.0, 0.0]], r=[[0.0]], coords={"k": [0.0]})
+
+
+SYSTEM = ctpg.System(factory=lag_problem, name="lag", operating_points=points)
+"""
+LAG_RUN = "[adam]\niterations = 0\n[bfgs]\niterations = 3\n[constraints]\nrounds = 2\n"
+
+
+def test_a_refused_requirement_table_leaves_the_file_system_as_it_was(tmp_path, capsys, monkeypatch):
+    from ctpg.cli import main as cli
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "lag.py").write_text(LAG_SYSTEM)
+    cfg = tmp_path / "r.toml"
+    cfg.write_text(LAG_RUN + '[[requirements]]\nkind = "poles"\nmax_real = -10.0\nmax_frequency = 5.0\nat = {}\n')
+    assert cli.main(["train", "lag.py:SYSTEM", "--config", str(cfg), "--no-progress", "--no-figures"]) == 2
+    assert "error: requirements[0].max_real: contradicts max_frequency" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["lag.py", "r.toml"]  # no runs/ folder
+
+
+@pytest.mark.slow
+def test_requirements_no_design_can_meet_are_reported_unmet(tmp_path, capsys):
+    """Bounds that no gain of the lag meets, though each is possible for some loop: every pole of ``k/(s + 1)^3``
+    has ``|lambda| >= 1`` (max_frequency 0.5), and its disk margin stays below 1.996 for ``k >= 0.01`` (80 dB needs
+    1.9996). The run finishes, its last lines name both, it exits 3, and summary.json says they are not met."""
+    import json
+
+    from ctpg.cli import main as cli
+
+    (tmp_path / "lag.py").write_text(LAG_SYSTEM)
+    cfg = tmp_path / "r.toml"
+    cfg.write_text(LAG_RUN + '[[requirements]]\nkind = "poles"\nmax_frequency = 0.5\nat = {}\n'
+                   '[[requirements]]\nkind = "margins"\ngm_db = 80.0\npm_deg = 30.0\nat = {}\n')
+    out = tmp_path / "run"
+    assert cli.main(["train", f"{tmp_path / 'lag.py'}:SYSTEM", "--config", str(cfg), "--out", str(out), "--no-progress",
+                     "--no-figures"]) == cli.EXIT_REQUIREMENT_UNMET
+    err = capsys.readouterr().err.strip().splitlines()
+    assert [line.split(" NOT met: ")[0] for line in err[-2:]] == ["hard requirement poles", "hard requirement margins"]
+    assert all("1 of 1 points violate it" in line for line in err[-2:])
+    reqs = json.loads((out / "summary.json").read_text())["requirements"]
+    assert not reqs["poles"]["met"] and reqs["poles"]["worst"] >= 0.5 - 1e-9  # |lambda| - 0.5 >= 0.5 at every gain
+    assert not reqs["margins"]["met"] and reqs["margins"]["worst"] > 1e-3

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from ctpg.errors import RequirementError
-from ctpg.model.checks import require
+from ctpg.model.checks import invalid, require
 from ctpg.model.points import OperatingPoints
 
 #: A bound: one number for every point, one per point, or a function of the points' coordinates.
@@ -63,22 +63,51 @@ def disk_gain_phase(alpha: float, skew: float = 0.0) -> tuple[float, float, floa
 def disk_for(gm_db: float, pm_deg: float, skew: float = 0.0) -> float:
     """The smallest disk margin ``alpha`` whose disk ``D(alpha, skew)`` guarantees a gain margin of
     ``gm_db`` and a phase margin of ``pm_deg`` (:func:`disk_gain_phase`): both grow with ``alpha``,
-    so bisection; at ``skew = 0`` the closed forms ``2 (G - 1) / (G + 1)`` and ``2 tan(pm / 2)``."""
-    G = 10.0 ** (gm_db / 20.0)
-    if skew == 0.0:
-        return max(2 * (G - 1) / (G + 1), 2 * math.tan(math.radians(pm_deg) / 2))
+    so bisection; at ``skew = 0`` the closed forms ``2 (G - 1) / (G + 1)`` (2 once ``G`` is too large for a
+    float) and ``2 tan(pm / 2)``.
+
+    Raises:
+        RequirementError: no loop can meet the margins: they need a disk margin of ``2 / (1 + skew)``
+        (to 1e-12) or more, the most a loop has (:func:`max_disk`), naming the margin that does it.
+    """
+    s, gm_db, pm_deg = float(skew), float(gm_db), float(pm_deg)
+    top = max_disk(s) * (1 - 1e-12)
+    G = 10.0 ** (gm_db / 20.0) if gm_db < 6000.0 else math.inf  # past 10 ** 300 a float overflows
+    if s == 0.0:
+        a_gm, a_pm = 2 * (G - 1) / (G + 1) if math.isfinite(G) else 2.0, 2 * math.tan(math.radians(pm_deg) / 2)
+        if max(a_gm, a_pm) >= top:
+            raise _unreachable(gm_db, pm_deg, s, "gm_db" if a_gm >= a_pm else "pm_deg")
+        return max(a_gm, a_pm)
+
+    def gm_met(a: float) -> bool:
+        return disk_gain_phase(a, s)[1] >= G
 
     def meets(a: float) -> bool:
-        _, gm, pm = disk_gain_phase(a, skew)
+        _, gm, pm = disk_gain_phase(a, s)
         return gm >= G and pm >= pm_deg
 
-    lo, hi = 0.0, 2.0 / (1.0 + skew)
-    if not meets(hi * (1 - 1e-12)):
-        raise RequirementError(f"Margins: no disk of skew {skew} guarantees {gm_db} dB and {pm_deg} deg")
+    if not meets(top):
+        raise _unreachable(gm_db, pm_deg, s, "pm_deg" if gm_met(top) else "gm_db")
+    lo, hi = 0.0, 2.0 / (1.0 + s)
     for _ in range(200):
         mid = 0.5 * (lo + hi)
         lo, hi = (lo, mid) if meets(mid) else (mid, hi)
     return hi
+
+
+def max_disk(skew: float = 0.0) -> float:
+    """``2 / (1 + skew)``: the largest disk margin of any loop broken at a plant input. A plant's output does
+    not depend on its input (``output(t, x)``), so the loop ``L`` is strictly proper, its sensitivity
+    ``S = 1 / (1 + L)`` tends to 1 at high frequency, and ``alpha = 1 / max_w |S + (skew - 1) / 2|`` is at
+    most ``1 / |1 + (skew - 1) / 2|``."""
+    return 2.0 / (1.0 + float(skew))
+
+
+def _unreachable(gm_db: float, pm_deg: float, skew: float, field: str) -> RequirementError:
+    return invalid(RequirementError, "Margins", field,
+                   f"no loop can meet {gm_db:g} dB and {pm_deg:g} deg (skew {skew:g}): they need a disk margin of "
+                   f"{max_disk(skew):g} = 2/(1 + skew) or more, the most any loop has (its sensitivity tends to 1 at "
+                   f"high frequency)", {"gm_db": gm_db, "pm_deg": pm_deg}[field])
 
 
 def bound_values(value: Bound, points: OperatingPoints, owner: str, field: str) -> np.ndarray:
@@ -191,6 +220,13 @@ class Poles(AbstractRequirement):
         if "max_frequency" in bounds:
             require(bool(np.all(bounds["max_frequency"] > 0)), RequirementError, "Poles", "max_frequency", "must be > 0",
                     self.max_frequency)
+        if "max_real" in bounds and "max_frequency" in bounds:  # |lambda| >= -Re(lambda): no pole meets both
+            bad = np.nonzero(bounds["max_real"] < -bounds["max_frequency"])[0]
+            require(not bad.size, RequirementError, "Poles", "max_real",
+                    "contradicts max_frequency: a pole with Re <= max_real has |lambda| >= -max_real > max_frequency"
+                    + (f" (at {bad.size} of {len(self.at)} points, e.g. max_real {bounds['max_real'][bad[0]]:g} with "
+                       f"max_frequency {bounds['max_frequency'][bad[0]]:g})" if bad.size and len(self.at) > 1 else
+                       f" = {bounds['max_frequency'][0]:g}" if bad.size else ""), self.max_real)
         object.__setattr__(self, "bounds", bounds)
 
     @property

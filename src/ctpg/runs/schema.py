@@ -21,7 +21,9 @@ from collections.abc import Mapping
 from typing import Any
 
 from ctpg.errors import ConfigError
-from ctpg.model.checks import coerce, field_names, section_from_dict
+from ctpg.model.checks import coerce, field_names, reworded, section_from_dict
+from ctpg.model.points import OperatingPoints
+from ctpg.model.requirements import Margins, Poles, RequirementError, requirement_names
 from ctpg.optimise.constrained import AugmentedLagrangian
 from ctpg.optimise.phases import BFGS, Adam
 from ctpg.runs.methods import gradient_method
@@ -191,7 +193,39 @@ def requirement_tables(data: Any) -> tuple[dict[str, Any], ...]:
             raise ConfigError(f"{where}.at: must be a table of operating-point grid axes, e.g. "
                               f"at = {{ alpha_deg = [0.0, 2.0] }}, got {at!r}")
         out.append({k: (dict(v) if isinstance(v, Mapping) else v) for k, v in table.items()})
+    _check_requirement_values(out)
     return tuple(out)
+
+
+#: One stand-in operating point: a table's numbers are checked by its requirement object before the
+#: system's points are made (a trim can take a compilation), so that a bound no loop can meet, or two
+#: that contradict, are refused when the config is read, before anything is computed or written.
+_ANY_POINT = OperatingPoints(t=[0.0], s=[[0.0]], r=[[0.0]])
+
+
+def _check_requirement_values(tables: list[dict[str, Any]]) -> None:
+    """The values of ``[[requirements]]`` tables as their objects check them (:mod:`ctpg.model.requirements`),
+    re-worded with the table's key (``requirements[0].pm_deg: must lie in (0, 90) deg, got 95.0``); a margins
+    table needs ``gm_db`` and ``pm_deg``, a poles table one of its bounds; no two may share a name."""
+    objects = []
+    for i, table in enumerate(tables):
+        where, kind = f"requirements[{i}]", table["kind"]
+        bounds = [k for k in REQUIREMENT_KEYS[kind] if k in ("gm_db", "pm_deg", "max_real", "min_damping", "max_frequency")]
+        missing = [k for k in bounds if k not in table]
+        if kind == "margins" and missing:
+            raise ConfigError(f"{where}.{missing[0]}: a margins requirement needs gm_db and pm_deg; {' and '.join(missing)} "
+                              "missing")
+        if kind == "poles" and len(missing) == len(bounds):
+            raise ConfigError(f"{where}: a poles requirement needs at least one of {', '.join(bounds)}; none given")
+        kw = {k: v for k, v in table.items() if k not in ("kind", "at")}  # (a channel past the plant's inputs: with the plant)
+        try:
+            objects.append(Margins(at=_ANY_POINT, **kw) if kind == "margins" else Poles(at=_ANY_POINT, **kw))
+        except RequirementError as exc:
+            raise ConfigError(reworded(exc, where) or f"{where}: {exc}") from None
+    try:
+        requirement_names(tuple(objects))
+    except RequirementError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def _choice(key: str, value: str, choices: tuple[str, ...]) -> None:
