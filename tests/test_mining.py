@@ -2,6 +2,7 @@
 scenarios, exact resume across rounds, the command line."""
 
 import csv
+import io
 import json
 
 import numpy as np
@@ -150,3 +151,15 @@ def test_a_bad_mining_range_is_refused_by_its_key_before_anything_is_made(tmp_pa
     err = capsys.readouterr().err.strip()
     assert err.endswith(f"error: {message}") and "validation" not in err
     assert [p.name for p in tmp_path.iterdir()] == ["m.toml"]
+
+
+def test_mined_csv_names_every_label_also_those_the_search_held():
+    """A partial mining space (here: theta0 searched, theta_ref held) still gives each row every label."""
+    from ctpg.runs.recorder import mined_csv
+
+    rows = [{"round": 1, "values": {"theta0": 0.25}, "labels": {"theta0": 0.25, "theta_ref": 0.5}, "params": {},
+             "cost": 1.5, "status": "ok"},
+            {"round": 1, "values": {"theta0": -0.5}, "cost": 2.0, "status": "ok"}]  # a row checkpointed without labels
+    table = list(csv.DictReader(io.StringIO(mined_csv(rows))))
+    assert table[0] == {"round": "1", "theta0": "0.25", "theta_ref": "0.5", "cost": "1.5", "status": "ok"}
+    assert table[1]["theta0"] == "-0.5" and table[1]["theta_ref"] == ""

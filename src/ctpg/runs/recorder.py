@@ -254,12 +254,15 @@ def _requirement_entries(result: TrainResult, problem: Problem) -> dict[str, Any
 
 
 def mined_csv(rows: Sequence[Mapping[str, Any]]) -> str:
-    """``mined.csv``: one row per scenario mining added, ``round``, the searched values, the cost
-    and status the search saw (:mod:`ctpg.optimise.mining`)."""
-    names = list(dict.fromkeys(k for row in rows for k in row["values"]))
+    """``mined.csv``: one row per scenario mining added, ``round``, every scenario label and searched value
+    (a label the search did not vary at the value it held: the row names the scenario, also on a partial
+    search space), the cost and status the search saw (:mod:`ctpg.optimise.mining`)."""
+    point = lambda row: {**row.get("labels", {}), **row.get("params", {}), **row["values"]}
+    names = list(dict.fromkeys(k for row in rows for k in point(row)))
     lines = [",".join(["round", *names, "cost", "status"])]
     for row in rows:
-        vals = [repr(float(row["values"][k])) if k in row["values"] else "" for k in names]
+        pt = point(row)
+        vals = [repr(float(pt[k])) if k in pt else "" for k in names]
         lines.append(",".join([str(row["round"]), *vals, repr(float(row["cost"])), str(row["status"])]))
     return "\n".join(lines) + "\n"
 
