@@ -314,3 +314,168 @@ def test_a_run_that_misses_a_hard_requirement_says_so_and_exits_3(tmp_path, caps
     assert not any("soft_poles" in line for line in err)  # a soft requirement is a penalty, not a promise
     summary["requirements"]["margins"].update(violations=0, met=True, worst=-0.5)
     assert cli.main(["train", "pendulum", "--out", str(tmp_path / "r"), "--no-progress"]) == 0
+
+
+SIGNOFF = {"falsify": ["--budget", "4", "--no-baseline"], "validate": ["--samples", "3"]}
+RESULT = {"falsify": "falsification.json", "validate": "summary.json"}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", ["falsify", "validate"])
+def test_a_second_sign_off_run_never_replaces_or_mixes_with_the_first(tmp_path, capsys, monkeypatch, command):
+    """Without --out a second run goes to a fresh numbered folder (before: it overwrote the first silently); an --out
+    that holds a result is refused unless --overwrite, which replaces it whole (the first run's parameter file, which
+    the second does not write, is gone), and only a folder of the command's own outputs; each run prints where it wrote."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "c.toml").write_text("[solver]\nt_final = 0.5\n")
+    base = [command, "pendulum", "--config", "c.toml", *SIGNOFF[command], "--no-progress", "--no-figures"]
+    default = "falsification" if command == "falsify" else "validation"
+
+    def seed_of(folder):
+        data = json.loads((folder / RESULT[command]).read_text())
+        return data["searches"][0]["seed"] if command == "falsify" else data["seed"]
+
+    def run(*extra):
+        rc = cli.main([*base, *extra])
+        out, err = capsys.readouterr()
+        return rc, out, err
+
+    rc, out, _ = run("--seed", "1")  # the initial policy: its parameters are written beside the report
+    assert rc == 0 and out.splitlines()[-1] == f"outputs: {default}"
+    first = {p.name: p.read_bytes() for p in (tmp_path / default).iterdir()}
+    assert "params_initial.npy" in first and RESULT[command] in first
+    rc, out, _ = run("--seed", "2", "--gains", "5,0.5,1")
+    assert rc == 0 and out.splitlines()[-1] == f"outputs: {default}-2"
+    assert {p.name: p.read_bytes() for p in (tmp_path / default).iterdir()} == first  # kept as it was
+    assert seed_of(tmp_path / default) == 1 and seed_of(tmp_path / f"{default}-2") == 2
+    rc, _, err = run("--seed", "3", "--gains", "5,0.5,1", "--out", default)
+    assert rc == 2 and err.count("\n") == 1 and f"--out {default}: holds an earlier result" in err and "--overwrite" in err
+    assert {p.name: p.read_bytes() for p in (tmp_path / default).iterdir()} == first
+    (tmp_path / default / "notes.txt").write_text("mine")
+    rc, _, err = run("--seed", "3", "--gains", "5,0.5,1", "--out", default, "--overwrite")
+    assert rc == 2 and "does not write (notes.txt), so it is not replaced" in err
+    (tmp_path / default / "notes.txt").unlink()
+    rc, out, _ = run("--seed", "3", "--gains", "5,0.5,1", "--out", default, "--overwrite")
+    assert rc == 0 and out.splitlines()[-1] == f"outputs: {default}"
+    now = {p.name for p in (tmp_path / default).iterdir()}
+    assert "params_initial.npy" not in now and RESULT[command] in now  # replaced whole, not mixed
+    assert seed_of(tmp_path / default) == 3
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["c.toml", default, f"{default}-2"])  # no staging left
+
+
+def _line(text, lead):
+    """The command a report records after ``lead`` (in backquotes or a fenced block), as argv for cli.main."""
+    import shlex
+
+    rest = text.split(lead, 1)[1].strip()
+    rest = rest[3:].split("```", 1)[0] if rest.startswith("```") else rest[1:].split("`", 1)[0]
+    argv = shlex.split(rest)
+    assert argv[0] == "ctpg", rest
+    return argv[1:]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", ["falsify", "validate"])
+def test_the_regenerate_line_of_validate_and_falsify_gives_the_same_numbers(tmp_path, capsys, monkeypatch, command):
+    """The line in report.md names the config, gains, seed and sample count or budget, and not the --out the run
+    wrote into (a rerun there would be refused): run as it is, it writes a fresh folder with the same numbers."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "c.toml").write_text("[solver]\nt_final = 0.5\n[validation.ranges]\ntheta0 = [-0.4, 0.4]\ntheta_ref = [0.5, 1.0]\n")
+    sizes = ["--budget", "5", "--no-baseline"] if command == "falsify" else ["--samples", "4"]
+    assert cli.main([command, "pendulum", "--config", "c.toml", "--gains", "4,0.5,1", *sizes, "--seed", "7", "--out", "first",
+                     "--no-progress", "--no-figures", "--json"]) == 0
+    capsys.readouterr()
+    argv = _line((tmp_path / "first" / "report.md").read_text(), "Regenerate with:" if command == "falsify" else "Regenerate:")
+    for option in ("--config", "--gains", "--seed", sizes[0]):
+        assert option in argv, argv
+    assert "--out" not in argv and "--json" not in argv
+    assert cli.main(argv) == 0
+    out = capsys.readouterr().out.splitlines()[-1]
+    again = tmp_path / out.removeprefix("outputs: ")
+    name = "falsification.json" if command == "falsify" else "summary.json"
+    a, b = (json.loads((d / name).read_text()) for d in (tmp_path / "first", again))
+    if command == "falsify":
+        assert [r["trace"] for r in a["searches"]] == [r["trace"] for r in b["searches"]]
+        assert [[w["values"] for w in r["worst"]] for r in a["searches"]] == [[w["values"] for w in r["worst"]] for r in b["searches"]]
+    else:
+        assert (a["n"], a["seed"], a["failure_rate"], a["metrics"]) == (b["n"], b["seed"], b["failure_rate"], b["metrics"])
+        assert [w["cost"] for w in a["worst"]] == [w["cost"] for w in b["worst"]]
+
+
+@pytest.mark.slow
+def test_analyse_and_export_record_the_grid_and_folder_they_were_made_with(tmp_path, capsys):
+    """`ctpg analyse RUN --grid G --out O` wrote "Made with `ctpg analyse RUN`", which analyses the problem's whole
+    grid into RUN/analysis; the line now names --grid and --out, and run again gives the same margins. The same
+    for `ctpg export`'s --out (the wing-rock loop: its trim is quick)."""
+    import jax
+
+    from ctpg.runs import config as cfgmod
+    from ctpg.runs.rundir import save_params
+
+    jax.config.update("jax_enable_x64", True)
+    run = tmp_path / "run"
+    run.mkdir()
+    cfg = cfgmod.load("wing_rock")
+    (run / "config.toml").write_text(cfgmod.to_toml(cfg))
+    prob = cfgmod.build_problem(cfg)
+    p = np.asarray(prob.p0) + 0.1 * np.random.default_rng(0).standard_normal(prob.n_params)
+    save_params(run, p, p, [])
+    (run / "history.csv").write_text("")
+    grid = tmp_path / "g.json"
+    grid.write_text(json.dumps({"phi_ref_deg": [5.0, 20.0], "scale": [1.0], "t_over_T": [0.5]}))
+    out = tmp_path / "a"
+    assert cli.main(["analyse", str(run), "--grid", str(grid), "--out", str(out), "--no-progress", "--json"]) == 0
+    capsys.readouterr()
+    argv = _line((out / "report.md").read_text(), "Made with ")
+    assert argv[argv.index("--grid") + 1] == str(grid) and argv[argv.index("--out") + 1] == str(out)
+    first = json.loads((out / "analysis.json").read_text())
+    (out / "analysis.json").unlink()
+    assert cli.main([*argv, "--no-progress", "--json"]) == 0
+    capsys.readouterr()
+    again = json.loads((out / "analysis.json").read_text())
+    assert [(q["phi_ref_deg"], q["scale"]) for q in first["points"]] == [(5.0, 1.0), (20.0, 1.0)]  # the grid, not the default
+    for data in (first, again):
+        for case in data["cases"].values():
+            case.pop("timing_s")
+    assert first["points"] == again["points"] and first["cases"] == again["cases"]
+    egrid = tmp_path / "e.json"
+    egrid.write_text(json.dumps({"t_over_T": [0.0, 0.5, 1.0]}))
+    eout = tmp_path / "e"
+    assert cli.main(["export", str(run), "--grid", str(egrid), "--out", str(eout)]) == 0
+    capsys.readouterr()
+    argv = _line((eout / "export.md").read_text(), "Made with ")
+    assert argv[argv.index("--grid") + 1] == str(egrid) and argv[argv.index("--out") + 1] == str(eout)
+    table = (eout / "table.json").read_text()
+    (eout / "table.json").unlink()
+    assert cli.main(argv) == 0
+    capsys.readouterr()
+    assert (eout / "table.json").read_text() == table and '"t_over_T"' in table
+
+
+def test_the_output_folder_of_a_sign_off_command_is_chosen_by_looking_only(tmp_path, monkeypatch):
+    """jobs.output_folder (no JAX): numbered defaults, refusals by name, a staging folder beside the one replaced;
+    nothing is made until make()."""
+    from ctpg.cli import jobs
+    from ctpg.errors import UsageError
+
+    monkeypatch.chdir(tmp_path)
+    run = tmp_path / "run"
+    (run / "falsification").mkdir(parents=True)
+    (run / "falsification-2").mkdir()  # empty: usable
+    assert jobs.output_folder("falsify", None, run / "falsification").path == run / "falsification"
+    (run / "falsification" / "report.md").write_text("")
+    assert jobs.output_folder("falsify", None, run / "falsification").path == run / "falsification-2"
+    (run / "falsification-2" / "worst.csv").write_text("")
+    f = jobs.output_folder("falsify", None, run / "falsification")
+    assert f.path == run / "falsification-3" and f.staging is None and not f.path.exists()
+    f = jobs.output_folder("falsify", None, run / "falsification", overwrite=True)  # the default itself, replaced
+    assert (f.path, f.staging.parent, f.staging.name.startswith(".falsification.new-")) == (run / "falsification", run, True)
+    with pytest.raises(UsageError, match=r"--out run/falsification: holds an earlier result \(report.md\)"):
+        jobs.output_folder("falsify", "run/./falsification", run / "x")
+    with pytest.raises(UsageError, match=r"ctpg validate does not write \(falsification, falsification-2\), so it is not"):
+        jobs.output_folder("validate", str(run), run / "x", overwrite=True)
+    (tmp_path / "report.md").write_text("")
+    (tmp_path / "run").rename(tmp_path / "params_x.npy")  # the working folder holding only the command's names
+    with pytest.raises(UsageError, match="that is the working folder"):
+        jobs.output_folder("falsify", ".", tmp_path / "x", overwrite=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["params_x.npy", "report.md"]

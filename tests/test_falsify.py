@@ -135,3 +135,139 @@ def test_a_parameter_range_outside_the_plant_is_a_validation_error_for_either_fo
     for ranges in ({"mass_scale": [-0.5, 1.0]}, ValidationSettings(ranges={"mass_scale": [-0.5, 1.0]})):
         with pytest.raises(ValidationError, match=r"mass_scale: must be > 0"):
             falsify(prob, prob.p0, ranges=ranges, budget=4)
+
+
+SHORT = "[solver]\nt_final = 1.0\n"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("at, how, baseline", [
+    (0, "compile", True),   # before the first evaluation: the baseline is not run either
+    (2, "signal", False),   # SIGINT inside the initial batch of samples
+    (7, "flag", False),     # an interrupt Python swallowed (the flag alone) during the ascent
+    (19, "signal", True),   # during the sampling baseline, after the adjoint search's 16
+])
+def test_an_interrupt_at_any_evaluation_keeps_a_readable_partial_report(tmp_path, capsys, monkeypatch, at, how, baseline):
+    """Ctrl-C at a chosen evaluation of `ctpg falsify` (SIGINT itself, or the flag a swallowed one leaves): exit 130,
+    and the folder holds the report, worst.csv with replay lines and falsification.json of the evaluations made,
+    each saying the search was interrupted (before: exit 130 with nothing but the parameter file)."""
+    import signal
+
+    from ctpg.cli import interrupts
+    from ctpg.cli import main as cli
+    from ctpg.signoff import falsify as fmod
+
+    made = [0]
+    record, costs_of = fmod._Evaluator._record, fmod._Evaluator.costs_of
+
+    def counted(self, u, cost, status):
+        record(self, u, cost, status)
+        made[0] += 1
+        if made[0] == at:
+            if how == "signal":
+                signal.raise_signal(signal.SIGINT)  # the handler ctpg installed raises KeyboardInterrupt here
+            else:
+                interrupts._seen = True
+
+    def compiling(self, us):
+        if how == "compile":
+            raise KeyboardInterrupt  # as SIGINT during the first compilation
+        return costs_of(self, us)
+
+    monkeypatch.setattr(fmod._Evaluator, "_record", counted)
+    monkeypatch.setattr(fmod._Evaluator, "costs_of", compiling)
+    cfg = tmp_path / "short.toml"
+    cfg.write_text(SHORT)
+    out = tmp_path / "f"
+    argv = ["falsify", "pendulum", "--config", str(cfg), "--params", str(_params(tmp_path)), "--budget", "16", "--out", str(out),
+            "--no-progress", *([] if baseline else ["--no-baseline"])]
+    assert cli.main(argv) == 130
+    err = capsys.readouterr().err
+    assert "falsify: interrupted (adjoint " in err and f"{out} holds the outputs" in err
+    data = json.loads((out / "falsification.json").read_text())
+    searches = {r["search"]: r for r in data["searches"]}
+    adjoint = searches["adjoint"]
+    assert data["interrupted"] and adjoint["evaluations"] == min(at, 16) and adjoint.get("interrupted", False) == (at <= 16)
+    assert len(adjoint["trace"]) == adjoint["evaluations"]
+    assert data["not_run"] == (["sampling"] if baseline and at <= 16 else [])
+    if at > 16:
+        assert searches["sampling"]["interrupted"] and searches["sampling"]["evaluations"] == at - 16
+    report = (out / "report.md").read_text()
+    assert "**Interrupted** (Ctrl-C)" in report and "Regenerate with:" in report
+    assert f"| adjoint | {min(at, 16)} (16{', interrupted' if at <= 16 else ''}) |" in report
+    if baseline and at <= 16:
+        assert "the sampling search before it started (not run)" in report
+    rows = list(csv.DictReader((out / "worst.csv").open()))
+    assert len([r for r in rows if r["search"] == "adjoint"]) == len(adjoint["worst"]) <= min(adjoint["evaluations"], 10)
+    assert len(adjoint["worst"]) >= min(adjoint["evaluations"], 2)  # distinct scenarios (a converging ascent repeats one)
+    assert all(r["replay"].startswith("ctpg simulate pendulum --config") for r in rows)
+    if adjoint["evaluations"]:
+        assert float(rows[0]["cost"]) == adjoint["best_cost"] == max(adjoint["trace"])
+    assert (out / "falsification.png").stat().st_size > 0
+    assert not list(tmp_path.glob(".*"))
+
+
+def _params(folder):
+    """A perturbed pendulum policy, written once to a file (its replay lines name it)."""
+    prob = pendulum_problem()
+    path = folder / "p.npy"
+    np.save(path, np.asarray(prob.p0) + 0.3 * np.random.default_rng(1).standard_normal(prob.n_params))
+    return path
+
+
+def test_a_budget_beyond_memory_is_refused_in_one_line_before_any_folder(tmp_path, capsys, monkeypatch):
+    """`falsify --budget 1000000000000` was a MemoryError traceback (3.64 TiB of samples at once); now it is
+    refused with the estimate of the records a search keeps, exit 2, and no folder made."""
+    from ctpg.cli import main as cli
+    from ctpg.signoff import falsify as fmod
+
+    monkeypatch.setattr(fmod, "memory_bytes", lambda: 16 * 10**9, raising=False)  # (before: no such check)
+    out = tmp_path / "f"
+    assert cli.main(["falsify", "pendulum", "--gains", "5,0.5,1", "--budget", "1000000000000", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "falsify.budget: 1000000000000 evaluations in each of 2 searches" in err
+    assert "TB of records in memory" in err and "more than this machine's 16 GB: give a smaller budget" in err
+    assert not out.exists()
+    with pytest.raises(ValidationError, match=r"falsify.budget: 5000000000 evaluations would keep about 1.\d+ TB"):
+        fmod.check_budget(5 * 10**9, 2)
+    fmod.check_budget(10**6, 2)  # 0.4 GB: kept
+
+
+def test_samples_are_drawn_a_chunk_at_a_time_with_the_same_numbers(resonance, monkeypatch):
+    """No budget is drawn at once (a budget of 10**8 asks the generator for `chunk` rows at most, and Ctrl-C from the
+    progress callback stops it with the evaluations made); the costs are those of the draws made at once."""
+    from ctpg.signoff import falsify as fmod
+
+    rows = []
+    make = np.random.default_rng
+
+    class Spy:
+        def __init__(self, seed):
+            self.g = make(seed)
+
+        def random(self, size):
+            rows.append(size[0])
+            return self.g.random(size)
+
+    def stop_at(n):
+        def cb(done, best):
+            if done >= n:
+                raise KeyboardInterrupt
+        return cb
+
+    monkeypatch.setattr(fmod, "memory_bytes", lambda: 10**15)
+    monkeypatch.setattr(np.random, "default_rng", Spy)
+    for search in (falsify, sample_search):
+        rows.clear()
+        with pytest.raises(fmod.SearchInterrupted) as caught:
+            search(resonance, resonance.p0, ranges=RANGE, budget=10**8, seed=0, chunk=2, on_evaluation=stop_at(10))
+        r = caught.value.result
+        assert r.interrupted and r.evaluations == 10 and len(r.trace) == 10 and max(rows) <= 2, rows
+        assert isinstance(caught.value, KeyboardInterrupt)  # code that stops on Ctrl-C (mining's rounds) stops on it
+    monkeypatch.setattr(np.random, "default_rng", make)
+    lo, hi = RANGE["w"]
+    a = sample_search(resonance, resonance.p0, ranges=RANGE, budget=6, seed=4, chunk=2)
+    np.testing.assert_array_equal(a.points["w"], lo + (hi - lo) * make(4).random((6, 1))[:, 0])  # the draws made at once
+    c = falsify(resonance, resonance.p0, ranges=RANGE, budget=16, seed=4, chunk=2, starts=2)
+    np.testing.assert_array_equal(c.points["w"][:4], lo + (hi - lo) * make(4).random((4, 1))[:, 0])
+    assert c.evaluations == 16 and not c.interrupted

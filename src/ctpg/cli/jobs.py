@@ -12,8 +12,11 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import errno
+import fnmatch
 import io
 import json
+import os
+import shlex
 import shutil
 import sys
 import time
@@ -33,7 +36,7 @@ from ctpg.model.signals import column_names
 from ctpg.optimise.records import Record, TrainState
 from ctpg.reporting.analysis import write_analysis
 from ctpg.reporting.export import write_export
-from ctpg.reporting.files import atomic_write_bytes, atomic_write_text
+from ctpg.reporting.files import atomic_write_bytes, atomic_write_text, write_json
 from ctpg.reporting.progress import bar as progress_bar
 from ctpg.reporting.validation import SamplesCsv, samples_csv_bytes, slug, write_validation
 from ctpg.runs import config as cfgmod
@@ -475,31 +478,41 @@ def analysis_cases(run_dir: Path, compare: Sequence[str | Path]) -> tuple[list[C
 
 
 def analyse_run(run_dir: str | Path, *, out: str | Path | None = None, compare: Sequence[str | Path] = (),
-                grid: Mapping[str, Sequence[float]] | None = None, gains: Gains = Gains.FROZEN, figures: bool = True,
-                progress: bool = True) -> dict[str, Any]:
+                grid: str | Path | Mapping[str, Sequence[float]] | None = None, gains: Gains = Gains.FROZEN, figures: bool = True,
+                progress: bool = True, command: str | None = None) -> dict[str, Any]:
     """``ctpg analyse``: the trained policy of ``run_dir`` (and the untrained one, and each ``compare`` run's)
-    at its system's operating points (:func:`ctpg.signoff.margins.analyse_cases`), written to ``out`` (default
-    ``RUN_DIR/analysis``, :func:`ctpg.reporting.analysis.write_analysis`); ``gains`` as there. Returns ``analysis.json``'s content
-    with ``files``. Raises :class:`ctpg.runs.recorder.RunError` for a directory that is not a run,
-    :class:`ctpg.solve.linearise.AnalysisError` when the system has no operating points."""
+    at its system's operating points (:func:`ctpg.signoff.margins.analyse_cases`; ``grid``: a ``--grid`` file or
+    its mapping), written to ``out`` (default ``RUN_DIR/analysis``, :func:`ctpg.reporting.analysis.write_analysis`);
+    ``gains`` as there. ``command``: the line the report says it was made with (default: the ``ctpg analyse`` line
+    of these arguments; a grid given as a mapping is written to ``grid.json`` beside the report and named there).
+    Returns ``analysis.json``'s content with ``files``. Raises :class:`ctpg.runs.recorder.RunError` for a
+    directory that is not a run, :class:`ctpg.solve.linearise.AnalysisError` when the system has no operating points."""
     run_dir = Path(run_dir)
-    command = "ctpg analyse " + " ".join([str(run_dir), *(f"--compare {c}" for c in compare),
-                                          *(["--gains", gains.value] if gains is not Gains.FROZEN else [])])
+    out_dir = run_dir / "analysis" if out is None else Path(out)
+    grid_file = grid if isinstance(grid, str | Path) else None
+    axes = cfgmod.read_grid(grid_file) if grid_file is not None else grid
     cases, systems = analysis_cases(run_dir, compare)
     bar = progress_bar(len(cases), unit="policy", desc="analyse", enabled=progress)
     try:
-        result = analyse_cases(cases, lambda c: operating_points(systems[c.name], c.problem, c.p, grid), gains=gains,
+        result = analyse_cases(cases, lambda c: operating_points(systems[c.name], c.problem, c.p, axes), gains=gains,
                                on_case=lambda c: bar.update(1))
     finally:
         bar.close()
-    files = write_analysis(result, run_dir / "analysis" if out is None else Path(out), figures=figures, title=str(run_dir),
-                           command=command)
+    if command is None:
+        if axes is not None and grid_file is None:  # a mapping from Python: a file the line can name
+            out_dir.mkdir(parents=True, exist_ok=True)
+            grid_file = out_dir / "grid.json"
+            write_json(grid_file, dict(axes))
+        command = shlex.join(["ctpg", "analyse", str(run_dir), *(["--out", str(out)] if out is not None else []),
+                              *(["--grid", str(grid_file)] if grid_file is not None else []),
+                              *(["--compare", *map(str, compare)] if compare else []), "--gains", gains.value])
+    files = write_analysis(result, out_dir, figures=figures, title=str(run_dir), command=command)
     return {**result.to_json(), "files": [str(f) for f in files]}
 
 
 # ---------------------------------------------------------------------- export
 def export_run(run_dir: str | Path, *, out: str | Path | None = None, grid: str | Path | Mapping[str, Any] | None = None,
-               points: int = DEFAULT_POINTS) -> list[Path]:
+               points: int = DEFAULT_POINTS, command: str | None = None) -> list[Path]:
     """``ctpg export``: write the run's best policy as the files of the module docstring into ``out``
     (default ``RUN_DIR/export``); ``grid``: a file or mapping of table axes (default: the training envelope,
     ``points`` per axis). Returns the paths written. Raises :class:`ExportError` (policy not exportable,
@@ -508,10 +521,18 @@ def export_run(run_dir: str | Path, *, out: str | Path | None = None, grid: str 
     run = _load_run(run_dir)
     if run.problem is None:
         raise RunError(f"{run_dir}: no config.toml, so the problem cannot be rebuilt for the export")
-    command = f"ctpg export {run_dir}" + (f" --grid {grid}" if isinstance(grid, str | Path) else "")
+    out_dir = run_dir / "export" if out is None else Path(out)
     axes = cfgmod.read_grid(grid, ExportError) if isinstance(grid, str | Path) else grid
     ex = schedule_export(run.problem, run.params_best, grid=axes, points=points)
-    return write_export(ex, run_dir / "export" if out is None else Path(out), source=f"{run_dir} (params_best.npy)", command=command)
+    if command is None:  # the line export.md says it was made with; axes from Python: a file it can name
+        grid_file = grid if isinstance(grid, str | Path) else None
+        if grid_file is None and (grid is not None or points != DEFAULT_POINTS):
+            out_dir.mkdir(parents=True, exist_ok=True)
+            grid_file = out_dir / "grid.json"
+            write_json(grid_file, {n: [float(v) for v in a] for n, a in zip(ex.inputs, ex.axes)})
+        command = shlex.join(["ctpg", "export", str(run_dir), *(["--out", str(out)] if out is not None else []),
+                              *(["--grid", str(grid_file)] if grid_file is not None else [])])
+    return write_export(ex, out_dir, source=f"{run_dir} (params_best.npy)", command=command)
 
 
 
@@ -622,29 +643,136 @@ def source_controller(job: str, source: str, *, case: str | None, config: str | 
     return first, cfg, validation_table(config), Path("validation" if job == "validate" else "falsification")
 
 
-def replayable(c: Controller, out_dir: Path) -> Controller:
-    """``c``, with its parameters written to ``out_dir`` when it has no file a replay line can name."""
+#: What ``ctpg validate`` and ``ctpg falsify`` write into their output folder (``--overwrite`` replaces a
+#: folder that holds nothing else): file-name patterns; a name starting with "." and holding ".tmp" is a
+#: temporary file of theirs.
+OUTPUT_NAMES = {
+    "validate": ("summary.json", "samples.csv", "report.md", "figures", "params_*.npy"),
+    "falsify": ("falsification.json", "worst.csv", "report.md", "falsification.png", "params_*.npy"),
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class OutputFolder:
+    """Where a sign-off command's outputs go: ``path``, the folder named in its files and printed;
+    ``staging``, where they are written first when an earlier result in ``path`` is to be replaced
+    whole (:meth:`commit` swaps it in; :meth:`discard` drops it and leaves the earlier result)."""
+
+    path: Path
+    staging: Path | None = None
+
+    @property
+    def written(self) -> Path:
+        """The folder the files are written into now."""
+        return self.path if self.staging is None else self.staging
+
+    def make(self) -> None:
+        """Make the folder the files are written into (an OSError names a file in the way)."""
+        if self.staging is None:
+            self.path.mkdir(parents=True, exist_ok=True)
+        else:
+            shutil.rmtree(self.staging, ignore_errors=True)  # a leftover of a killed process with this pid
+            self.staging.mkdir()
+
+    def commit(self) -> None:
+        """Put the new outputs in place of the earlier ones (a rename each; the old folder is then removed)."""
+        if self.staging is None:
+            return
+        old = self.path.with_name(f".{self.path.name}.old-{os.getpid()}")
+        shutil.rmtree(old, ignore_errors=True)  # a leftover of a killed process with this pid
+        os.rename(self.path, old)
+        os.rename(self.staging, self.path)
+        shutil.rmtree(old, ignore_errors=True)
+
+    def discard(self) -> None:
+        if self.staging is not None:
+            shutil.rmtree(self.staging, ignore_errors=True)
+
+
+def _entries(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.iterdir())
+
+
+def _foreign(job: str, names: Sequence[str]) -> list[str]:
+    """The entries a folder holds that ``job`` does not write."""
+    ours = OUTPUT_NAMES[job]
+    return [n for n in names if not (any(fnmatch.fnmatchcase(n, pat) for pat in ours) or (n.startswith(".") and ".tmp" in n))]
+
+
+def output_folder(job: str, out: str | Path | None, default: Path, *, overwrite: bool = False) -> OutputFolder:
+    """The output folder of ``ctpg validate`` / ``ctpg falsify`` (``job``), so that a result is never replaced
+    silently nor mixed with an earlier one:
+
+    - ``out`` not given: ``default`` (``RUN_DIR/validation``, ``./falsification``, ...) when it does not exist
+      or is empty, else the first of ``default-2``, ``default-3``, ... that does not exist or is empty;
+    - ``out`` given: used when it does not exist or is empty; a folder that holds files is refused
+      (:class:`ctpg.errors.UsageError`) unless ``overwrite``;
+    - ``overwrite`` (with ``out``, or without: the default folder itself): the earlier result is replaced
+      whole: the new outputs are written into a hidden folder beside it and swapped in when they are
+      written (after an interrupt too; an error leaves the earlier result as it was). Only a folder of
+      this command's own outputs (:data:`OUTPUT_NAMES`) is replaced; one holding other files is refused.
+
+    Only looks: :meth:`OutputFolder.make` makes the folder (so a refusal leaves the file system as it was).
+    """
+    given = out is not None
+    path = Path(os.path.normpath(out if given else default))  # x/.. is the folder it names
+    if not given and not overwrite:
+        n = 1
+        while path.is_dir() and any(path.iterdir()):
+            n += 1
+            path = Path(default).with_name(f"{Path(default).name}-{n}")
+    if not path.is_dir() or not any(path.iterdir()):
+        return OutputFolder(path)  # a file there, or above: make's OSError names it
+    names = _entries(path)
+    flag = f"--out {path}" if given else f"{path}"
+    if not overwrite:
+        shown = ", ".join(names[:4]) + (", ..." if len(names) > 4 else "")
+        raise UsageError(f"{flag}: holds an earlier result ({shown}); give another folder, leave --out out for a fresh one, "
+                         "or add --overwrite to replace it whole")
+    foreign = _foreign(job, names)
+    if foreign:
+        shown = ", ".join(foreign[:4]) + (", ..." if len(foreign) > 4 else "")
+        raise UsageError(f"--overwrite {path}: the folder holds files ctpg {job} does not write ({shown}), so it is not "
+                         "replaced; remove them or give another folder")
+    here = Path.cwd().resolve()
+    if path.resolve() in (here, *here.parents):
+        raise UsageError(f"--overwrite {path}: that is the working folder (or holds it), which is not replaced; "
+                         "run from outside it, or give another folder")
+    return OutputFolder(path, path.with_name(f".{path.name}.new-{os.getpid()}"))
+
+
+def _rebased(files: Sequence[Path], folder: OutputFolder) -> list[Path]:
+    """Paths written into ``folder.written``, as they are once the folder is in place."""
+    return [folder.path / Path(f).relative_to(folder.written) for f in files]
+
+
+def replayable(c: Controller, out_dir: Path, write_dir: Path | None = None, *, write: bool = True) -> Controller:
+    """``c``, with its parameters written to ``out_dir`` when it has no file a replay line can name
+    (into ``write_dir`` when given, the folder that becomes ``out_dir``; ``write=False``: only named, by a
+    process of a multi-process run that writes nothing)."""
     if c.replay.has_policy_file:
         return c
     path = out_dir / f"params_{slug(c.label)}.npy"
-    buf = io.BytesIO()
-    np.save(buf, np.asarray(c.p, float))
-    atomic_write_bytes(path, buf.getvalue())
+    if write:
+        buf = io.BytesIO()
+        np.save(buf, np.asarray(c.p, float))
+        atomic_write_bytes((write_dir or out_dir) / path.name, buf.getvalue())
     return dataclasses.replace(c, replay=dataclasses.replace(c.replay, params=str(path)))
 
 
 def validate_job(source: str, *, samples: int, seed: int, case: str | None = None, config: str | None = None,
         gains: Sequence[float] | None = None, params: str | None = None, compare: Sequence[str] = (),
         with_initial: bool = False, out: str | Path | None = None, progress: bool = True, figures_on: bool = True,
-        command: str = "", label: str | None = None, samples_csv: bool = True) -> list[dict[str, Any]]:
+        command: str = "", label: str | None = None, samples_csv: bool = True, overwrite: bool = False) -> dict[str, Any]:
     """``ctpg validate``: ``source`` is a run directory or a problem (with ``case``, ``config``,
     ``gains`` or ``params`` as ``ctpg simulate`` takes them); ``compare`` adds controllers
     (:func:`compared_controller`: run directories or config-and-parameter pairs),
     ``with_initial`` the source's initial (untrained) policy, all on the same samples. Writes the
-    outputs into ``out`` (default ``RUN_DIR/validation`` or ``./validation``); ``samples.csv`` is
+    outputs into the folder :func:`output_folder` picks from ``out`` and ``overwrite`` (default
+    ``RUN_DIR/validation`` or ``./validation``, numbered when it holds a result); ``samples.csv`` is
     streamed as the chunks go (``samples_csv=False`` leaves it out) and refused up front when the
     disk cannot take it. Ctrl-C writes the outputs of the scenarios done, then raises
-    ``KeyboardInterrupt``."""
+    ``KeyboardInterrupt``. Returns ``{"summaries": [one per controller], "out": the folder}``."""
     if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:  # before anything is written
         raise invalid(ValidationError, "validate", "samples", "must be a positive integer", samples)
     first, cfg, table, default_out = source_controller("validate", source, case=case, config=config, gains=gains, params=params)
@@ -663,81 +791,125 @@ def validate_job(source: str, *, samples: int, seed: int, case: str | None = Non
             controllers[i] = dataclasses.replace(c, label=f"{c.label}-{i}")
     for c in controllers:
         settings.space(c.problem)  # the uncertainty model is checked on every controller before anything is written
-    out_dir = Path(out) if out is not None else default_out
-    out_dir.mkdir(parents=True, exist_ok=True)
-    controllers = [replayable(c, out_dir) for c in controllers]
     primary = distributed.is_primary()
-    show = progress and primary
-    if samples_csv and primary:
-        _check_disk(out_dir, samples, len(settings.ranges) + 1 + len(controllers) * (2 + len(STEP_METRICS) + len(settings.peaks)))
-    bars: dict[str, Any] = {}
-    started = [0.0, 0]
+    folder = output_folder("validate", out, default_out, overwrite=overwrite)  # every process looks before any writes
+    if distributed.process_count() > 1:
+        from jax.experimental import multihost_utils
 
-    def on_chunk(label: str, done: int, total: int) -> None:
-        interrupts.check()
-        bar = bars.get(label) or bars.setdefault(label, progress_bar(total, unit="scenario", desc=f"validate {label}".strip(),
-                                                                       enabled=show, leave=False))
-        bar.update(done - bar.n)
-        now = time.perf_counter()
-        if started[1] == 0 and done > 0:
-            started[:] = [now, done]  # the first chunk compiles: the rate is measured from the next
-        elif started[1] and started[1] < done < total and started[1] * 2 >= done:
-            eta = (now - started[0]) / (done - started[1]) * (total - done)
-            if eta > 600:
-                _log(f"validate: about {eta / 3600:.1f} h for the remaining {total - done} scenarios; "
-                     "Ctrl-C stops and writes what is done")
-        if done >= total:
-            bar.close()
+        multihost_utils.sync_global_devices("ctpg validate: output folder chosen")
+    if primary:  # in a multi-process run, process 0 alone writes
+        folder.make()
+    out_dir = folder.path
+    try:
+        controllers = [replayable(c, out_dir, folder.written, write=primary) for c in controllers]
+        show = progress and primary
+        if samples_csv and primary:
+            _check_disk(folder.written, samples,
+                        len(settings.ranges) + 1 + len(controllers) * (2 + len(STEP_METRICS) + len(settings.peaks)))
+        bars: dict[str, Any] = {}
+        started = [0.0, 0]
 
-    with SamplesCsv(out_dir / "samples.csv") as rows:
-        result = validate(controllers, settings, samples, seed, on_chunk=on_chunk,
-                          on_rows=rows if samples_csv and primary else None)
-        for bar in bars.values():
-            bar.close()
-        if primary:  # in a multi-process run, process 0 alone writes
-            rows.commit()
-            write_validation(result, out_dir, figures_on=figures_on, command=command, samples=False)
+        def on_chunk(label: str, done: int, total: int) -> None:
+            interrupts.check()
+            bar = bars.get(label) or bars.setdefault(label, progress_bar(total, unit="scenario", desc=f"validate {label}".strip(),
+                                                                           enabled=show, leave=False))
+            bar.update(done - bar.n)
+            now = time.perf_counter()
+            if started[1] == 0 and done > 0:
+                started[:] = [now, done]  # the first chunk compiles: the rate is measured from the next
+            elif started[1] and started[1] < done < total and started[1] * 2 >= done:
+                eta = (now - started[0]) / (done - started[1]) * (total - done)
+                if eta > 600:
+                    _log(f"validate: about {eta / 3600:.1f} h for the remaining {total - done} scenarios; "
+                         "Ctrl-C stops and writes what is done")
+            if done >= total:
+                bar.close()
+
+        with SamplesCsv(folder.written / "samples.csv") as rows:
+            result = validate(controllers, settings, samples, seed, on_chunk=on_chunk,
+                              on_rows=rows if samples_csv and primary else None)
+            for bar in bars.values():
+                bar.close()
+            if primary:
+                rows.commit()
+                write_validation(result, folder.written, figures_on=figures_on, command=command, samples=False)
+    except BaseException:
+        if primary:
+            folder.discard()  # the earlier result, if one is being replaced, stays as it was
+        raise
+    if primary:
+        folder.commit()
     if result.interrupted:
         _log(f"validate: interrupted after {result.n} of {samples} scenarios; {out_dir} holds the outputs of those")
         raise KeyboardInterrupt
-    return [s.to_json() for s in result.summaries]
+    return {"summaries": [s.to_json() for s in result.summaries], "out": str(out_dir)}
 
 
 # --------------------------------------------------------------------- falsify
 def falsify_job(source: str, *, budget: int, seed: int = 0, case: str | None = None, config: str | None = None,
                 gains: Sequence[float] | None = None, params: str | None = None, out: str | Path | None = None,
-                progress: bool = True, figures_on: bool = True, command: str = "", baseline: bool = True) -> dict[str, Any]:
+                progress: bool = True, figures_on: bool = True, command: str = "", baseline: bool = True,
+                overwrite: bool = False) -> dict[str, Any]:
     """``ctpg falsify``: search the uncertainty model of ``ctpg validate`` (the system's, or the
     ``[validation]`` table of ``config``) for the worst scenarios of the source's controller with the
     adjoint (:func:`ctpg.signoff.falsify.falsify`) and, with ``baseline``, by Monte-Carlo sampling
     at the same budget and seed; writes ``report.md``, ``worst.csv``, ``falsification.json`` and
-    the figure into ``out`` (default ``RUN_DIR/falsification`` or ``./falsification``). Returns
-    ``{"searches": [...]}`` (each :meth:`ctpg.signoff.falsify.Falsification.to_json`) and ``files``."""
+    the figure into the folder :func:`output_folder` picks from ``out`` and ``overwrite`` (default
+    ``RUN_DIR/falsification`` or ``./falsification``, numbered when it holds a result). Returns
+    ``{"searches": [...]}`` (each :meth:`ctpg.signoff.falsify.Falsification.to_json`), ``files`` and
+    ``out``. Ctrl-C writes the outputs of the evaluations made (the search cut short says so; a
+    baseline not started is named), then raises ``KeyboardInterrupt``."""
     from ctpg.reporting.falsification import write_falsification
-    from ctpg.signoff.falsify import falsify, sample_search
+    from ctpg.signoff.falsify import SearchInterrupted, check_budget, falsify, sample_search
 
     if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:  # before anything is written
         raise invalid(ValidationError, "falsify", "budget", "must be a positive integer", budget)
     ctrl, cfg, table, default_out = source_controller("falsify", source, case=case, config=config, gains=gains, params=params)
     settings = settings_for(ctrl.problem, cfg.experiment.problem, table)
     space = settings.space(ctrl.problem)  # the search space is checked before anything is written
-    out_dir = Path(out) if out is not None else default_out
-    out_dir.mkdir(parents=True, exist_ok=True)
-    ctrl = replayable(ctrl, out_dir)
-    results = []
     searches = [("adjoint", falsify)] + ([("sampling", sample_search)] if baseline else [])
-    for name, search in searches:
-        bar = progress_bar(budget, unit="scenario", desc=f"falsify ({name})", enabled=progress and distributed.is_primary())
+    check_budget(budget, len(space.names), len(searches))  # a budget beyond memory is refused before too
+    folder = output_folder("falsify", out, default_out, overwrite=overwrite)
+    folder.make()
+    results = []
+    not_run: list[str] = []
+    try:
+        ctrl = replayable(ctrl, folder.path, folder.written)
+        for i, (name, search) in enumerate(searches):
+            bars: list[Any] = []
+            try:
+                bars.append(progress_bar(budget, unit="scenario", desc=f"falsify ({name})",
+                                         enabled=progress and distributed.is_primary()))
 
-        def on_evaluation(done: int, best: float, bar: Any = bar) -> None:
-            interrupts.check()
-            bar.update(done - bar.n)
-            bar.set_postfix_str(f"worst cost {best:.4g}")
+                def on_evaluation(done: int, best: float, bar: Any = bars[0]) -> None:
+                    interrupts.check()  # an interrupt Python swallowed stops the search here
+                    bar.update(done - bar.n)
+                    bar.set_postfix_str(f"worst cost {best:.4g}")
 
-        try:
-            results.append(search(ctrl.problem, ctrl.p, ranges=space, budget=budget, seed=seed, replay=ctrl.replay,
-                                  on_evaluation=on_evaluation))
-        finally:
-            bar.close()
-    files = write_falsification(results, out_dir, figures_on=figures_on, command=command, title=ctrl.label)
-    return {"searches": [r.to_json() for r in results], "files": [str(f) for f in files]}
+                results.append(search(ctrl.problem, ctrl.p, ranges=space, budget=budget, seed=seed, replay=ctrl.replay,
+                                      on_evaluation=on_evaluation))
+            except KeyboardInterrupt as exc:
+                if isinstance(exc, SearchInterrupted):  # the search so far
+                    results.append(exc.result)
+                    not_run = [n for n, _ in searches[i + 1:]]
+                else:  # before the search started (its bar, its checks): it and the next were not run
+                    not_run = [n for n, _ in searches[i:]]
+                if not results:
+                    raise
+                break
+            finally:
+                for bar in bars:
+                    bar.close()
+        files = write_falsification(results, folder.written, figures_on=figures_on, command=command, title=ctrl.label,
+                                    not_run=not_run)
+    except BaseException:
+        folder.discard()  # the earlier result, if one is being replaced, stays as it was
+        raise
+    folder.commit()
+    if not_run or any(r.interrupted for r in results):
+        done = ", ".join(f"{r.search} {r.evaluations} of {r.budget}" for r in results)
+        _log(f"falsify: interrupted ({done} evaluations{'; not run: ' + ', '.join(not_run) if not_run else ''}); "
+             f"{folder.path} holds the outputs of those")
+        raise KeyboardInterrupt
+    return {"searches": [r.to_json() for r in results], "files": [str(f) for f in _rebased(files, folder)],
+            "out": str(folder.path)}

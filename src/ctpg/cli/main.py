@@ -15,6 +15,7 @@ import errno
 import json
 import os
 import re
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -215,37 +216,81 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Options that change where or how a command reports, not its numbers: left out of the line a
+#: sign-off command records to reproduce it (``--out``: a rerun into the same folder would be refused or
+#: replace the record; the line writes a fresh folder, with the same numbers).
+_REPORTING_ONLY = ("out", "overwrite", "json", "no_progress", "coordinator", "num_processes", "process_id")
+
+
+def _word(value: Any) -> str:
+    if isinstance(value, tuple | list):  # --gains: numbers, comma-separated
+        return ",".join(repr(float(v)) for v in value)
+    if isinstance(value, dict):  # NAME=VALUE,...
+        return ",".join(f"{k}={v!r}" for k, v in value.items())
+    return str(value)
+
+
+def reproduce_line(args: argparse.Namespace, drop: tuple[str, ...] = _REPORTING_ONLY) -> str:
+    """The command line of ``args`` with every option that was given or has a value (defaults included,
+    so that the line keeps its meaning when a default changes), in the parser's long spelling, without the
+    options ``drop`` names (their ``dest``): what a report records as "made with" / "regenerate with"."""
+    sub = args._subparser
+    positional = [a for a in sub._actions if not a.option_strings]
+    words = ["ctpg", args.command]
+    for a in positional:
+        v = getattr(args, a.dest, None)
+        words += [_word(x) for x in (v if isinstance(v, list) else [v]) if x is not None]
+    for a in sub._actions:
+        if not a.option_strings or isinstance(a, argparse._HelpAction) or a.dest in drop:
+            continue
+        v = getattr(args, a.dest, None)
+        if v is None or v is False or v == [] or v == ():
+            continue
+        flag = max(a.option_strings, key=len)
+        if a.nargs == 0:
+            words.append(flag)
+        elif isinstance(v, list):  # nargs="+": --compare A B
+            words += [flag, *map(_word, v)]
+        else:
+            text = _word(v)
+            words += [f"{flag}={text}"] if text.startswith("-") else [flag, text]
+    return shlex.join(words)
+
+
 def cmd_falsify(args: argparse.Namespace) -> int:
     from ctpg.cli import jobs
 
-    command = "ctpg " + " ".join(args.argv)
     res = jobs.falsify_job(args.source, budget=args.budget, seed=args.seed, case=args.case, config=args.config,
                            gains=args.gains, params=args.params, out=args.out, progress=not args.no_progress,
-                           figures_on=not args.no_figures, command=command, baseline=not args.no_baseline)
+                           figures_on=not args.no_figures, command=reproduce_line(args), baseline=not args.no_baseline,
+                           overwrite=args.overwrite)
     if args.json:
         _print_json(res)
         return 0
     for r in res["searches"]:
         first = f", first at evaluation {r['first_failure']}" if r["first_failure"] is not None else ""
-        print(f"{r['search']}: {r['evaluations']} evaluations, {r['failures']} failed{first}, worst cost {r['best_cost']:.6g}")
+        worst = "none" if r["best_cost"] is None else format(r["best_cost"], ".6g")
+        print(f"{r['search']}: {r['evaluations']} evaluations, {r['failures']} failed{first}, worst cost {worst}")
         if r["worst"] and r["worst"][0]["replay"]:
             print(f"  worst: {r['worst'][0]['replay']}")
-    print(f"outputs: {Path(res['files'][0]).parent}")
+    print(f"outputs: {res['out']}")
     return 0
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
     from ctpg.cli import jobs
 
-    command = "ctpg " + " ".join(args.argv)
-    res = jobs.validate_job(args.source, samples=args.samples, seed=args.seed, case=args.case, config=args.config,
-                         gains=args.gains, params=args.params, compare=args.compare or (), with_initial=args.with_initial,
-                         out=args.out, progress=not args.no_progress, figures_on=not args.no_figures, command=command,
-                         label=args.label, samples_csv=not args.no_samples_csv)
+    done = jobs.validate_job(args.source, samples=args.samples, seed=args.seed, case=args.case, config=args.config,
+                             gains=args.gains, params=args.params, compare=args.compare or (), with_initial=args.with_initial,
+                             out=args.out, progress=not args.no_progress, figures_on=not args.no_figures,
+                             command=reproduce_line(args), label=args.label, samples_csv=not args.no_samples_csv,
+                             overwrite=args.overwrite)
+    res = done["summaries"]
     keys = ("n", "seed", "failure_rate", "failure_ci", "metrics", "worst")
     brief = [{k: s[k] for k in keys} for s in res]
     if args.json:
-        _print_json({**brief[0], **({"compare": [{"label": s["label"], **b} for s, b in zip(res[1:], brief[1:])]} if len(res) > 1 else {})})
+        _print_json({**brief[0], **({"compare": [{"label": s["label"], **b} for s, b in zip(res[1:], brief[1:])]} if len(res) > 1 else {}),
+                     "out": done["out"]})
     else:
         for s in res:
             lo, hi = s["failure_ci"]
@@ -254,6 +299,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
                   f"(95 % CI {100 * lo:.2f}-{100 * hi:.2f} %), cost p50 {cost['p50']:.4g} p99 {cost['p99']:.4g}")
             if s["worst"]:
                 print(f"  worst: {s['worst'][0]['replay']}")
+        print(f"outputs: {done['out']}")
     return 0
 
 
@@ -282,12 +328,10 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 def cmd_analyse(args: argparse.Namespace) -> int:
     from ctpg.cli import jobs
-    from ctpg.runs import config as cfgmod
     from ctpg.solve.linearise import Gains
 
-    grid = cfgmod.read_grid(args.grid) if args.grid else None
-    res = jobs.analyse_run(args.run_dir, out=args.out, compare=args.compare or (), grid=grid, gains=Gains(args.gains),
-                           progress=not (args.json or args.no_progress))
+    res = jobs.analyse_run(args.run_dir, out=args.out, compare=args.compare or (), grid=args.grid, gains=Gains(args.gains),
+                           progress=not (args.json or args.no_progress), command=reproduce_line(args, ("json", "no_progress")))
     if args.json:
         _print_json({"points": [{k: v for k, v in p.items() if k != "poles"} for p in res["points"]], "worst": res["worst"],
                      "cases": {name: {"worst": c["worst"], "worst_in_envelope": c["worst_in_envelope"]}
@@ -302,7 +346,7 @@ def cmd_analyse(args: argparse.Namespace) -> int:
 def cmd_export(args: argparse.Namespace) -> int:
     from ctpg.cli import jobs
 
-    for path in jobs.export_run(args.run_dir, out=args.out, grid=args.grid):
+    for path in jobs.export_run(args.run_dir, out=args.out, grid=args.grid, command=reproduce_line(args, ())):
         print(path)
     return 0
 
@@ -401,7 +445,10 @@ def parser() -> argparse.ArgumentParser:
                    "(e.g. constant=docs/results/config_constant.toml,docs/results/params_best_constant.npy)")
     p.add_argument("--label", help="the name of the controller in the report (default: the run or parameter file's name)")
     p.add_argument("--with-initial", action="store_true", help="also validate the initial (untrained) policy")
-    p.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/validation or ./validation)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/validation or ./validation, numbered "
+                   "validation-2, ... when it holds a result); a folder that holds files is refused unless --overwrite")
+    p.add_argument("--overwrite", action="store_true", help="replace the earlier result in --out (or the default folder) "
+                   "whole, once the new one is written")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
@@ -416,7 +463,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=options.seed, default=0, help="seed of the initial samples (default 0)")
     options.source_options(p, "TOML: a [validation] table (its ranges are the search space) and, for a PROBLEM, the problem's "
                     "config as other commands take it")
-    p.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/falsification or ./falsification)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default RUN_DIR/falsification or ./falsification, numbered "
+                   "falsification-2, ... when it holds a result); a folder that holds files is refused unless --overwrite")
+    p.add_argument("--overwrite", action="store_true", help="replace the earlier result in --out (or the default folder) "
+                   "whole, once the new one is written")
     p.add_argument("--no-baseline", action="store_true", help="skip the Monte-Carlo search at the same budget")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -466,6 +516,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--methods", type=lambda v: [m for m in v.split(",") if m], metavar="NAME,...",
                    help="time only these methods (default: all, and interpolating-adaptive)")
     p.set_defaults(func=cmd_bench)
+    for sp in sub.choices.values():
+        sp.set_defaults(_subparser=sp)  # reproduce_line reads the command's own options
     return ap
 
 

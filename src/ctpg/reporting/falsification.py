@@ -17,14 +17,17 @@ from ctpg.signoff.falsify import Falsification
 
 
 def write_falsification(results: Sequence[Falsification], out: Path, *, figures_on: bool = True, command: str = "",
-                        title: str = "") -> list[Path]:
-    """Write the outputs of ``results`` (the adjoint search first, then its baselines) into ``out``."""
+                        title: str = "", not_run: Sequence[str] = ()) -> list[Path]:
+    """Write the outputs of ``results`` (the adjoint search first, then its baselines) into ``out``;
+    ``not_run``: the searches an interrupt left out (a search cut short says so itself, ``interrupted``)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     files = [out / "falsification.json", out / "worst.csv", out / "report.md"]
-    write_json(files[0], {"command": command, "searches": [r.to_json() for r in results]})
+    interrupted = any(r.interrupted for r in results) or bool(not_run)
+    write_json(files[0], {"command": command, "searches": [r.to_json() for r in results],
+                          **({"interrupted": True, "not_run": list(not_run)} if interrupted else {})})
     atomic_write_text(files[1], worst_csv(results))
-    atomic_write_text(files[2], report_markdown(results, command, title))
+    atomic_write_text(files[2], report_markdown(results, command, title, not_run=not_run))
     if figures_on:
         files.append(figure(results, out / "falsification.png"))
     return files
@@ -42,18 +45,25 @@ def worst_csv(results: Sequence[Falsification]) -> str:
     return buf.getvalue()
 
 
-def report_markdown(results: Sequence[Falsification], command: str = "", title: str = "") -> str:
+def report_markdown(results: Sequence[Falsification], command: str = "", title: str = "", not_run: Sequence[str] = ()) -> str:
     names = list(results[0].ranges)
     lines = [f"# Falsification{': ' + title if title else ''}", ""]
+    cut = [r for r in results if r.interrupted]
+    if cut or not_run:
+        said = [f"the {r.search} search after {r.evaluations} of its {r.budget} evaluations" for r in cut]
+        said += [f"the {name} search before it started (not run)" for name in not_run]
+        lines += ["**Interrupted** (Ctrl-C): " + "; ".join(said) + ". Every number below is of the evaluations made; "
+                  "the worst scenarios are the worst found so far.", ""]
     if command:
         lines += ["Regenerate with:", "", "```", command, "```", ""]
     lines += ["Search space: " + ", ".join(f"{k} in [{lo:g}, {hi:g}]" for k, (lo, hi) in results[0].ranges.items()), "",
               "| search | evaluations (budget) | failures found | first failure at evaluation | worst cost |",
               "| --- | --- | --- | --- | --- |"]
     for r in results:
-        best = r.worst[0]["cost"] if r.worst else float("nan")
+        best = f"{r.worst[0]['cost']:.6g}" if r.worst else "-"
         first = r.first_failure if r.first_failure is not None else "-"
-        lines.append(f"| {r.search} | {r.evaluations} ({r.budget}) | {r.failures} | {first} | {best:.6g} |")
+        cut_short = ", interrupted" if r.interrupted else ""
+        lines.append(f"| {r.search} | {r.evaluations} ({r.budget}{cut_short}) | {r.failures} | {first} | {best} |")
     lines += ["", "The adjoint search: uniform samples (a quarter of the budget), then bounded ascent (L-BFGS-B) on the "
               "scenario's cost from the best distinct ones, with the cost's gradient in the scenario variables from the "
               "costate (`docs/falsification.md`). A failed scenario costs the problem's failure cost.", ""]
