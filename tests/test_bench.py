@@ -36,8 +36,10 @@ def test_cli_bench_two_missile_scenarios(tmp_path, capsys):
     out = tmp_path / "b.json"
     # two methods keep the test short (every method's gradient is checked in test_gradients.py;
     # the default set, all of METHOD_NAMES and interpolating-adaptive, in test_default_method_set)
-    assert cli.main(["bench", "--scenarios", "2", "--repeats", "2", "--methods", "interpolating,euler", "--json", str(out)]) == 0
-    printed = capsys.readouterr().out
+    assert cli.main(["bench", "--scenarios", "2", "--repeats", "2", "--methods", "interpolating,euler", "--json", str(out),
+                     "--no-progress"]) == 0
+    printed, err = capsys.readouterr()
+    assert err == ""  # --no-progress: no progress lines (a warning would still be printed)
     assert "rel grad err" in printed and "interpolating" in printed
     d = json.loads(out.read_text())
     assert d["settings"]["n_scenarios"] == 2 and d["settings"]["n_params"] == 183

@@ -172,7 +172,7 @@ def run_benchmark(
     log(f"bench: reference done (compile {ref_compile:.1f} s, run {ref_wall:.2f} s, J = {J_ref:.9g}, "
         f"{reference['n_failed']} failed scenarios)")
     if reference["n_failed"]:
-        log(f"bench: warning: {reference['n_failed']} scenario(s) failed in the reference solve; the error column is unreliable")
+        _stderr(f"bench: warning: {reference['n_failed']} scenario(s) failed in the reference solve; the error column is unreliable")
     del ref_ens
 
     log("bench: forward-only cost ...")
@@ -288,10 +288,11 @@ def main(args: argparse.Namespace) -> int:
         methods = {m: methods[m] for m in methods if m in args.methods}
     settings.update(repeats=args.repeats, warmup=1, timer="time.perf_counter", step_counts="summed over scenarios",
                     reference={"method": "direct", "rtol": REFERENCE_RTOL, "atol": REFERENCE_ATOL, "max_steps": REFERENCE_MAX_STEPS})
-    _stderr(f"bench: {settings['problem']}, {settings['n_scenarios']} scenarios, {settings['n_params']} parameters, {settings['dtype']}, "
+    log = (lambda s: None) if args.no_progress else _stderr
+    log(f"bench: {settings['problem']}, {settings['n_scenarios']} scenarios, {settings['n_params']} parameters, {settings['dtype']}, "
             f"{settings['solver']} rtol {settings['rtol']:g} atol {settings['atol']:g}, {args.repeats} repeats")
     t = time.perf_counter()
-    result = run_benchmark(problem, p, methods, args.repeats, warmup=1)
+    result = run_benchmark(problem, p, methods, args.repeats, warmup=1, log=log)
     dev = jax.devices()[0]
     full = {"settings": settings, **result, "total_wall_s": time.perf_counter() - t,
             "machine": {**started, "jax_backend": jax.default_backend(), "jax_device": getattr(dev, "device_kind", str(dev))}}

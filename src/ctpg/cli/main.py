@@ -515,6 +515,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--scenarios", type=int, metavar="N", help="use only the first N scenarios (quick check)")
     p.add_argument("--methods", type=lambda v: [m for m in v.split(",") if m], metavar="NAME,...",
                    help="time only these methods (default: all, and interpolating-adaptive)")
+    p.add_argument("--no-progress", action="store_true", help="no progress messages on stderr")
     p.set_defaults(func=cmd_bench)
     for sp in sub.choices.values():
         sp.set_defaults(_subparser=sp)  # reproduce_line reads the command's own options
