@@ -23,7 +23,8 @@ are :mod:`ctpg.reporting.validation`):
 
 The names in ``ranges`` are those of a :class:`ctpg.signoff.space.SearchSpace` (scenario labels,
 plant parameters, states, references; the labels left out are held at the median of their
-training values). A system may ship its default model (:attr:`ctpg.System.validation`, a dict
+training values, a label that is a plant parameter at the plant's nominal value, as the simulation
+flies it). A system may ship its default model (:attr:`ctpg.System.validation`, a dict
 like the ``[validation]`` table; the missile's is in :mod:`ctpg.systems.missile`).
 """
 
