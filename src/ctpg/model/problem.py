@@ -24,6 +24,8 @@ empty scenario set all raise :class:`ProblemError` naming the offending piece.
 from __future__ import annotations
 
 import dataclasses
+import functools
+import inspect
 from collections.abc import Callable, Mapping
 from typing import Any, Protocol, runtime_checkable
 
@@ -217,12 +219,44 @@ class StateBounds:
         return jnp.all((x >= lo) & (x <= hi))
 
 
+def takes_one_vector_field(solver: dfx.AbstractSolver) -> bool:
+    """Whether ``solver`` integrates one ODE vector field, the one a :class:`Problem` gives.
+
+    diffrax's IMEX solvers (KenCarp3/4/5, Sil3) take a ``MultiTerm`` of two, the explicit and the
+    implicit part of a split vector field, and its SDE solvers a drift and a diffusion; a
+    ``Problem`` has one closed-loop vector field and no split of it, so those cannot run it.
+    """
+    structure = solver.term_structure
+    return isinstance(structure, type) and issubclass(structure, dfx.AbstractTerm) and not issubclass(structure, dfx.MultiTerm)
+
+
+@functools.cache
+def supported_solvers() -> tuple[str, ...]:
+    """The names of diffrax's adaptive solvers a :class:`Problem` can use (forward and backward
+    passes, every gradient method): explicit Runge-Kutta (e.g. ``Tsit5``, ``Dopri5``) and implicit
+    (``Kvaerno3/4/5``, ``ImplicitEuler``, for stiff plants; ``docs/solvers.md``)."""
+    names = []
+    for name in sorted(dir(dfx)):
+        cls = getattr(dfx, name)
+        if not (isinstance(cls, type) and issubclass(cls, dfx.AbstractAdaptiveSolver)) or inspect.isabstract(cls):
+            continue
+        try:
+            solver = cls()
+        except TypeError:  # a wrapper of another solver (HalfSolver)
+            continue
+        if takes_one_vector_field(solver):
+            names.append(name)
+    return tuple(names)
+
+
 @dataclasses.dataclass(frozen=True)
 class SolverSettings:
     """Adaptive solve settings (paper, Table 2), for the forward and the backward solves.
 
     ``solver`` is a diffrax adaptive Runge-Kutta solver object (default ``diffrax.Tsit5()``,
-    Tsitouras 2011); the step size is chosen by ``diffrax.PIDController`` with ``rtol`` and
+    Tsitouras 2011), explicit or, for a stiff plant, implicit (``diffrax.Kvaerno5()``); one that
+    needs a split vector field (IMEX, SDE) is refused (:func:`supported_solvers` lists the rest);
+    the step size is chosen by ``diffrax.PIDController`` with ``rtol`` and
     ``atol`` (and a ``dtmin`` that turns a step-size collapse into a counted failure).
     ``save_dt`` is the spacing of saved points for simulation output (not used by the
     gradient). ``max_steps`` bounds every adaptive solve; diffrax also sizes the dense
@@ -243,6 +277,10 @@ class SolverSettings:
         owner = "SolverSettings"
         require(isinstance(self.solver, dfx.AbstractAdaptiveSolver), ProblemError, owner, "solver",
                 "must be a diffrax adaptive solver object such as diffrax.Tsit5()", self.solver)
+        require(takes_one_vector_field(self.solver), ProblemError, owner, "solver",
+                f"{type(self.solver).__name__} takes a vector field split into several terms (an IMEX solver: explicit "
+                "and implicit parts; an SDE solver: drift and diffusion), and a Problem gives one; supported: "
+                + ", ".join(supported_solvers()))
         for name in ("rtol", "atol"):
             v = getattr(self, name)
             require(isinstance(v, int | float) and np.isfinite(v) and v > 0, ProblemError, owner, name, "must be > 0", v)

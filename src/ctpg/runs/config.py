@@ -12,7 +12,9 @@ re-exports their names, so ``from ctpg.runs.config import X`` finds each of them
   the ``[problem]`` table;
 - :mod:`ctpg.runs.methods`: the gradient methods by their config names.
 
-This is where names become objects (``"Tsit5"`` -> ``diffrax.Tsit5()``, ``"interpolating"`` ->
+This is where names become objects (``"Tsit5"`` -> ``diffrax.Tsit5()``, by
+:func:`ctpg.runs.schema.solver_object`, which :func:`from_dict` also calls so that an unknown, IMEX
+or SDE solver is refused when the config is read; ``"interpolating"`` ->
 :class:`ctpg.solve.gradients.Interpolating`, ``[[requirements]]`` tables -> requirement objects).
 The rules on values live in those objects; this layer only re-words their errors with the config key
 (``solver.rtol: must be > 0, got -0.001``) and refuses unknown sections, keys and wrong types as
@@ -43,6 +45,7 @@ from ctpg.runs.schema import (
     TrainingSection,
     from_dict,
     requirement_tables,
+    solver_object,
 )
 
 __all__ = [
@@ -53,16 +56,6 @@ __all__ = [
     "requirement_tables", "resolve_factory", "resolve_system", "schedule_dict", "section_from_dict", "set_dtype",
     "solver_object", "to_toml",
 ]
-
-
-def solver_object(name: str) -> Any:
-    """``diffrax.NAME()`` for an adaptive solver's class name."""
-    import diffrax as dfx
-
-    cls = getattr(dfx, name, None)
-    if not (isinstance(cls, type) and issubclass(cls, dfx.AbstractAdaptiveSolver)):
-        raise ConfigError(f"solver.name: unknown diffrax adaptive solver {name!r} (e.g. Tsit5, Dopri5, Dopri8)")
-    return cls()
 
 
 @dataclasses.dataclass

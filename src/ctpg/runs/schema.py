@@ -15,6 +15,7 @@ is :mod:`ctpg.runs.config`.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 import typing
 from collections.abc import Mapping
@@ -48,13 +49,38 @@ class ExperimentSection:
 class SolverSection:
     """Overrides of the problem's :class:`ctpg.model.problem.SolverSettings` and end time (None: keep)."""
 
-    name: str | None = None  # a diffrax adaptive solver class, e.g. "Tsit5"
+    name: str | None = None  # a diffrax adaptive solver class, e.g. "Tsit5" or "Kvaerno5" (solver_object)
     t_final: float | None = None
     rtol: float | None = None
     atol: float | None = None
     dt0: float | None = None
     save_dt: float | None = None
     max_steps: int | None = None
+
+
+def solver_object(name: str) -> Any:
+    """``diffrax.NAME()`` for the name of an adaptive solver a problem can use
+    (:func:`ctpg.model.problem.supported_solvers`); any other name is refused as ``solver.name``,
+    listing the supported ones (an IMEX or SDE solver by the rule of
+    :class:`ctpg.model.problem.SolverSettings`: a problem gives no split vector field)."""
+    import diffrax as dfx
+
+    from ctpg.model.problem import ProblemError, SolverSettings, supported_solvers
+
+    cls = getattr(dfx, name, None)
+    solver = None
+    if isinstance(cls, type) and issubclass(cls, dfx.AbstractAdaptiveSolver) and not inspect.isabstract(cls):
+        try:
+            solver = cls()
+        except TypeError:  # a wrapper of another solver (HalfSolver)
+            pass
+    if solver is None:
+        raise ConfigError(f"solver.name: unknown diffrax adaptive solver {name!r}; supported: {', '.join(supported_solvers())}")
+    try:
+        SolverSettings(solver=solver)
+    except ProblemError as exc:
+        raise ConfigError(reworded(exc, "solver", {"solver": "name"}) or f"solver.name: {exc}") from None
+    return solver
 
 
 @dataclasses.dataclass(frozen=True)
@@ -135,6 +161,8 @@ def from_dict(data: Mapping[str, Any]) -> ExperimentConfig:
             built[sname] = section_from_dict(hints[sname], sdata, sname)
     cfg = ExperimentConfig(**built)
     _choice("experiment.dtype", cfg.experiment.dtype, ("float64", "float32"))
+    if cfg.solver.name is not None:  # an unknown, IMEX or SDE solver is refused here, not at the first solve
+        solver_object(cfg.solver.name)
     entry = BUILTIN.get(cfg.experiment.problem)
     if entry is not None and cfg.experiment.case not in entry.cases:
         raise ConfigError(f"experiment.case: unknown case {cfg.experiment.case!r} of {cfg.experiment.problem}; "

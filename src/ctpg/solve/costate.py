@@ -68,7 +68,7 @@ import jax.numpy as jnp
 import optimistix as optx
 
 from ctpg.model.problem import Problem
-from ctpg.solve.forward import controller, succeeded
+from ctpg.solve.forward import controller, prepared_solver, succeeded
 
 Array = jax.Array
 
@@ -135,14 +135,15 @@ class Backward:
         solver's method, the backward tolerances, error norm ``norm``)."""
         problem = self.problem
         dtype = jax.tree_util.tree_leaves(w_f)[0].dtype
+        step = controller(problem, dtype, self.rtol, self.atol, norm)
         return dfx.diffeqsolve(
             dfx.ODETerm(field),
-            problem.solver.solver,
+            prepared_solver(problem.solver.solver, step),
             jnp.asarray(self.t_start, dtype),
             jnp.asarray(problem.t_span[0], dtype),
             None,
             w_f,
-            stepsize_controller=controller(problem, dtype, self.rtol, self.atol, norm),
+            stepsize_controller=step,
             saveat=dfx.SaveAt(t1=True, dense=dense),
             max_steps=problem.solver.max_steps,
             throw=False,
@@ -254,6 +255,12 @@ def forward_grid_backward(b: Backward, fwd: dfx.Solution) -> tuple[Array, Array,
     where ``F_s`` is not smooth but the state is (e.g. ``|alpha|`` in a gain
     schedule, where the forward solve takes no finer steps).
 
+    An implicit forward solver (Kvaerno5 for a stiff plant) steps the costate too: eq. (6) is
+    linear in ``lambda`` with the forward Jacobian, so it is as stiff as the forward solve, and its
+    stage equations are linear (the chord iterations, with the Jacobian of the step's start, converge
+    in a few); the root finder gets the costate's tolerances from
+    :func:`ctpg.solve.forward.prepared_solver`.
+
     Returns ``(int (L_p + lambda^T F_p) dt, lambda(t_0), ok, (accepted, rejected))``.
     ``b.t_start`` is ``t_f`` or the cut-off time of a scenario stopped early (both
     the end of the forward grid); ``t_start == t_0`` means no backward pass.
@@ -263,8 +270,9 @@ def forward_grid_backward(b: Backward, fwd: dfx.Solution) -> tuple[Array, Array,
     fi = fwd.interpolation
     taus = -fi.ts  # tau = -t: increasing along the backward pass
     n = jnp.where(b.t_start > problem.t_span[0], jnp.maximum(fi.ts_size - 1, 0), 0)
-    solver = problem.solver.solver
     step_control = controller(problem, p.dtype, b.rtol, b.atol)
+    # an implicit solver's root finder gets the costate's tolerances here, as diffeqsolve would give them
+    solver = prepared_solver(problem.solver.solver, step_control)
     state_on_step = lambda k, t: _local_evaluate(fi, k, t)[:n_s]  # s(t) on forward step k: no search
 
     def field(tau: Array, lam: Array, k: Array) -> Array:

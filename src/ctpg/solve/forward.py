@@ -5,8 +5,9 @@
     \\dot z = f_z(t, z, p) = \\begin{bmatrix} F(t, s, p, r) \\\\ L(t, s, p, r) \\end{bmatrix},
     \\qquad z(t_0) = \\begin{bmatrix} x_0 \\\\ x_{c0} \\\\ 0 \\end{bmatrix},
 
-solved with the problem's adaptive diffrax solver (Tsit5 by default), optionally with dense
-output for the interpolating and quadrature adjoints. The per-scenario cost is
+solved with the problem's adaptive diffrax solver (Tsit5 by default; an implicit one, e.g.
+Kvaerno5, for a stiff plant: :func:`prepared_solver`), optionally with dense output for the
+interpolating and quadrature adjoints. The per-scenario cost is
 ``J_j = z(t_f)[-1] + phi(s(t_f))``.
 
 A terminating event stops a scenario as soon as its state is non-finite or leaves
@@ -23,6 +24,9 @@ import diffrax as dfx
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import jax.scipy as jsp
+import lineax as lx
+import lineax.internal as lxi
 import optimistix as optx
 
 from ctpg.model.problem import Problem
@@ -46,6 +50,78 @@ def dtmin(problem: Problem, dtype: Any) -> float:
 
 def controller(problem: Problem, dtype: Any, rtol: float, atol: float, norm: Any = optx.rms_norm) -> dfx.PIDController:
     return dfx.PIDController(rtol=rtol, atol=atol, norm=norm, dtmin=dtmin(problem, dtype), force_dtmin=False)
+
+
+#: diffrax's marker of a root finder's tolerance "taken from the step-size controller" (the default
+#: of its implicit solvers), read off a public constructor rather than imported from a private module.
+_FROM_CONTROLLER = dfx.with_stepsize_controller_tols(dfx.VeryChord)().rtol
+
+
+class _LU(lx.LU):
+    """``lineax.LU`` (what ``lineax.AutoLinearSolver(well_posed=None)`` picks for a dense square
+    Jacobian, the same factorisation and solve) without its check that the right-hand side has the
+    operator's recorded structure.
+
+    Why: inside ``jax.shard_map`` (the ensemble's split over devices) the structure the Jacobian
+    operator recorded carries the mesh's sharding and the traced right-hand side's does not, so
+    the check refuses equal shapes and dtypes ("pytree does not match out_structure") and every
+    implicit step fails. A root find's Jacobian is square with ``in == out`` structure, so there is
+    nothing else to check.
+    """
+
+    def compute(self, state: Any, vector: Any, options: dict[str, Any]) -> tuple[Any, lx.RESULTS, dict[str, Any]]:
+        del options
+        lu_and_piv, packed_structures, transpose = state
+        leaves = jax.tree_util.tree_leaves(vector)
+        dtype = jnp.result_type(*leaves)
+        flat = jnp.concatenate([x.astype(dtype).reshape(-1) for x in leaves])
+        solution = jsp.linalg.lu_solve(lu_and_piv, flat, trans=1 if transpose.value else 0)
+        return lxi.unravel_solution(solution, packed_structures), lx.RESULTS.successful, {}
+
+
+class _VeryChord(dfx.VeryChord):
+    """``diffrax.VeryChord`` (the chord method of diffrax's implicit solvers: the Jacobian once per
+    step) whose stage solves iterate until they converge, diverge or spend ``root_find_max_steps``.
+
+    Why: ``VeryChord.terminate`` also returns a failure code on the iterations where it does not
+    terminate (from the second on, until converged), and optimistix 0.1 stops a solve at the first
+    such code; a stage that needs a third iteration then counts as diverged and the step is
+    rejected. On the missile that rejected more than half of Kvaerno5's steps (the controller then
+    held the steps small enough for two iterations), and one scenario ran out of ``max_steps``.
+    Here the code counts only when the solve terminates, as ``VeryChord`` means it.
+    """
+
+    def terminate(self, fn: Any, y: Any, args: Any, options: dict[str, Any], state: Any, tags: frozenset[object]) -> tuple[Array, Any]:
+        done, result = super().terminate(fn, y, args, options, state, tags)
+        return done, optx.RESULTS.where(done, result, optx.RESULTS.successful)
+
+
+def prepared_solver(solver: dfx.AbstractSolver, step: dfx.AbstractStepSizeController) -> dfx.AbstractSolver:
+    """``solver`` ready to step under the step-size controller ``step``; explicit solvers as they are.
+
+    An implicit solver (Kvaerno3/4/5, ImplicitEuler) solves each stage with its root finder,
+    by default ``diffrax.VeryChord`` (a chord method: one Jacobian per step, LU-factorised) whose
+    tolerances are "taken from the step-size controller". ``diffeqsolve`` fills them in, but the
+    costate pass on the forward grid (:func:`ctpg.solve.costate.forward_grid_backward`) steps
+    with ``solver.step`` itself, so it is done here for every solve: the root finder's ``rtol``,
+    ``atol`` and ``norm`` left to the controller become ``step``'s (as ``diffeqsolve`` would); a
+    default linear solver becomes :class:`_LU` (the same LU, which also works inside
+    ``shard_map``); a ``VeryChord`` becomes :class:`_VeryChord` (the same method, iterating as it
+    should). Tolerances and linear solvers given explicitly are kept; another root finder is
+    used as it is.
+    """
+    if not isinstance(solver, dfx.AbstractImplicitSolver):
+        return solver
+    root = solver.root_finder
+    taken = [a for a in ("rtol", "atol", "norm") if getattr(root, a, None) is _FROM_CONTROLLER]
+    if taken and isinstance(step, dfx.PIDController):  # (fixed steps: diffeqsolve says what is missing)
+        root = eqx.tree_at(lambda r: [getattr(r, a) for a in taken], root, [getattr(step, a) for a in taken])
+    linear = getattr(root, "linear_solver", None)
+    if isinstance(linear, lx.AutoLinearSolver) and linear.well_posed is None:
+        root = eqx.tree_at(lambda r: r.linear_solver, root, _LU())
+    if type(root) is dfx.VeryChord:
+        root = _VeryChord(rtol=root.rtol, atol=root.atol, norm=root.norm, kappa=root.kappa, linear_solver=root.linear_solver)
+    return eqx.tree_at(lambda s: s.root_finder, solver, root)
 
 
 def augmented_field(problem: Problem) -> dfx.ODETerm:
@@ -130,7 +206,7 @@ def solve_forward(
     dt0 = None if dt0 is None else jnp.asarray(dt0, z0.dtype)
     sol = dfx.diffeqsolve(
         augmented_field(problem),
-        settings.solver if solver is None else solver,
+        prepared_solver(settings.solver if solver is None else solver, step),
         jnp.asarray(t0, z0.dtype),  # typed times keep a float32 problem in float32
         jnp.asarray(t1, z0.dtype),
         dt0,
