@@ -7,8 +7,18 @@ import tempfile
 
 os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 # One host device in the test process (ctpg's CLI would otherwise ask for one per core);
-# the multi-device path is tested in a subprocess (test_ensemble.py).
-os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+# the multi-device path is tested in a subprocess (test_ensemble.py). XLA's backend optimisation off:
+# the suite is dominated by compiling, not running (tests/test_gradients.py's adjoint and finite-difference
+# checks: 217 s of CPU with it, 170 s without, the same 18 tests passing); the CLI and the library
+# compile with XLA's defaults.
+XLA_TEST_FLAGS = "--xla_backend_optimization_level=0"
+os.environ.setdefault("XLA_FLAGS", f"--xla_force_host_platform_device_count=1 {XLA_TEST_FLAGS}")
+
+
+def xla_flags(devices: int) -> str:
+    """``XLA_FLAGS`` for a subprocess of the suite with ``devices`` host devices (and the suite's compile options,
+    so that it shares the session's compilation cache)."""
+    return f"--xla_force_host_platform_device_count={devices} {XLA_TEST_FLAGS}"
 # JAX's persistent compilation cache, fresh for each session, shared by the pytest-xdist workers
 # and the subprocesses the CLI tests start (they inherit the environment): a function compiled
 # once (the small pendulum's training step, say) is loaded, not compiled again, by the next test
@@ -25,7 +35,7 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
 # the simulations on a saved time grid (simulate, validate) can be cached too.
 os.environ.setdefault("EQX_ON_ERROR", "nan")
 
-import jax
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 

@@ -11,6 +11,7 @@ from pathlib import Path
 import jax
 import pytest
 
+from conftest import xla_flags
 from ctpg.cli import jobs as experiment
 from ctpg.cli import main as cli
 from ctpg.cli.options import launch as from_args
@@ -48,7 +49,7 @@ def history(path):
 
 def launch_two(args, cwd):
     """``ctpg ARGS`` as processes 0 and 1 of a two-process run (one host device each); their outputs."""
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=1",
+    env = {**os.environ, "XLA_FLAGS": xla_flags(1),
            "PYTHONPATH": os.pathsep.join(filter(None, [SRC, os.environ.get("PYTHONPATH")]))}
     flags = ["--coordinator", f"127.0.0.1:{free_port()}", "--num-processes", "2", "--process-id"]
     procs = [subprocess.Popen([sys.executable, "-m", "ctpg.cli.main", *args, *flags, str(i)], cwd=cwd, env=env, text=True,

@@ -4,6 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import xla_flags
 from ctpg.model.policies import Linear
 from ctpg.model.problem import Cost, FunctionPlant, Problem, SolverSettings, StateBounds
 from ctpg.model.regularisers import L2Regulariser
@@ -161,6 +162,6 @@ def test_scenarios_split_over_two_host_devices_give_the_same_result():
         print("ok")
         """
     )
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    env = {**os.environ, "XLA_FLAGS": xla_flags(2)}
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
     assert res.returncode == 0 and "ok" in res.stdout, res.stderr[-2000:]

@@ -18,7 +18,7 @@ import time
 import numpy as np
 import pytest
 
-from conftest import trained_run
+from conftest import trained_run, xla_flags
 from ctpg.cli import main as cli
 from ctpg.runs import rundir
 
@@ -52,7 +52,7 @@ def reference(tmp_path_factory, small_config):
 def start(out, small_config):
     cmd = [sys.executable, "-m", "ctpg.cli.main", "train", "pendulum", "--config", small_config, "--out", str(out), "--no-progress"]
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=1"})
+                            env={**os.environ, "XLA_FLAGS": xla_flags(1)})
 
 
 def wait_for_iteration(proc, out, k, timeout=120.0):

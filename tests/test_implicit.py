@@ -20,7 +20,7 @@ import optimistix as optx
 import pytest
 import scipy.linalg as sla
 
-from conftest import directional_fd
+from conftest import directional_fd, xla_flags
 from ctpg.cli import main as cli
 from ctpg.errors import ConfigError, CtpgError
 from ctpg.model.problem import ProblemError, SolverSettings, supported_solvers
@@ -197,7 +197,7 @@ def test_ctpg_evaluate_with_kvaerno5_over_two_host_devices(tmp_path, pendulum_ts
     solver's linear solves inside ``shard_map`` (before: ``pytree does not match out_structure``)."""
     f = tmp_path / "k5.toml"
     f.write_text(PENDULUM_K5)
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    env = {**os.environ, "XLA_FLAGS": xla_flags(2)}
     res = subprocess.run([sys.executable, "-m", "ctpg.cli.main", "evaluate", "pendulum", "--config", str(f), "--json"],
                          capture_output=True, text=True, env=env, timeout=300)
     assert res.returncode == 0, res.stderr[-2000:]

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import xla_flags
 from ctpg.cli.replay import Replay
 from ctpg.reporting.validation import write_validation
 from ctpg.signoff import montecarlo as val
@@ -252,7 +253,7 @@ def test_validate_of_a_billion_samples_runs_in_bounded_memory_and_stops_on_ctrl_
     proc = subprocess.Popen([sys.executable, "-m", "ctpg.cli.main", "validate", "pendulum", "--config", str(cfg), "--gains",
                              "5,0.5,1", "--samples", "1000000000", "--no-samples-csv", "--no-figures", "--out", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=1"})
+                            env={**os.environ, "XLA_FLAGS": xla_flags(1)})
     rss = []
     for _ in range(40):
         time.sleep(0.5)
