@@ -149,8 +149,14 @@ def test_a_run_stopped_by_the_flat_layout_resumes_with_the_same_history(tmp_path
     assert cli.main(["train", "pendulum", "--resume", "--out", str(run), "--no-progress", "--no-figures"]) == 0
     new = tmp_path / "new"
     assert cli.main(["train", "pendulum", "--config", str(old / "config.toml"), "--out", str(new), "--no-progress", "--no-figures"]) == 0
-    rows = lambda d: [(r.iteration, r.phase, r.J, r.evaluations) for r in rundir.read_history(d / "history.csv")]
+    rows = lambda d: [(r.iteration, r.phase, r.evaluations) for r in rundir.read_history(d / "history.csv")]
+    J = lambda d: np.array([r.J for r in rundir.read_history(d / "history.csv")])
     assert rows(run) == rows(new) and len(rows(new)) == 6
+    # The rows before the stop, and the checkpointed parameters the rest starts from, were computed by 43be9ee with
+    # XLA's default optimisation; the suite compiles with it off (tests/conftest.py), which rounds differently
+    # (observed: 2.8e-13 relative at iteration 0). So the histories agree to rounding here, not to the bit (the
+    # bit-for-bit resume within one build is tests/test_faults.py's).
+    np.testing.assert_allclose(J(run), J(new), rtol=1e-10, atol=0)
 
 
 def test_a_run_s_config_toml_is_resolved_with_or_without_the_mark(tmp_path):
