@@ -55,12 +55,26 @@ def test_the_cli_caches_by_default_and_a_second_run_loads_the_simulation(tmp_pat
     assert second.stdout == first.stdout
 
 
-@pytest.mark.slow
-def test_an_empty_cache_dir_switches_the_cache_off(tmp_path):
-    env = _cli_env(XDG_CACHE_HOME=str(tmp_path / "xdg"), **{ENV: ""})
-    out = subprocess.run(SIMULATE, capture_output=True, text=True, env=env, timeout=300)
-    assert out.returncode == 0, out.stderr
-    assert not (tmp_path / "xdg").exists()
+def test_an_empty_cache_dir_switches_the_cache_off(tmp_path, monkeypatch):
+    """``CTPG_CACHE_DIR=""``: the CLI gives JAX no cache folder (also not one the user's JAX_COMPILATION_CACHE_DIR
+    named) and makes none; the user's EQX_ON_ERROR is kept."""
+    monkeypatch.setenv(ENV, "")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "jax"))
+    monkeypatch.setenv("EQX_ON_ERROR", "raise")
+    cli._compilation_cache()
+    assert "JAX_COMPILATION_CACHE_DIR" not in os.environ and os.environ["EQX_ON_ERROR"] == "raise"
+    assert not (tmp_path / "xdg").exists() and not (tmp_path / "jax").exists()
+
+
+def test_the_default_cache_is_made_and_given_to_jax(tmp_path, monkeypatch):
+    monkeypatch.delenv(ENV, raising=False)
+    monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+    monkeypatch.delenv("EQX_ON_ERROR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+    cli._compilation_cache()
+    assert os.environ["JAX_COMPILATION_CACHE_DIR"] == str(tmp_path / "ctpg") and (tmp_path / "ctpg").is_dir()
+    assert os.environ["EQX_ON_ERROR"] == "nan"
 
 
 def test_an_unwritable_cache_folder_is_a_notice_not_a_failure(tmp_path, monkeypatch, capsys):
