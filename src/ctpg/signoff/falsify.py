@@ -51,7 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ctpg.model.checks import require
-from ctpg.model.problem import Problem, ProblemError
+from ctpg.model.problem import Problem
 from ctpg.signoff.montecarlo import ValidationError, ValidationSettings
 from ctpg.signoff.space import SearchSpace
 from ctpg.solve.compiled import compiled
@@ -272,10 +272,8 @@ def _space(problem: Problem, ranges: Mapping[str, Sequence[float]] | ValidationS
     """The search space of ``ranges``: a space as given, a validation model's (``validation.ranges``), or a table's."""
     if isinstance(ranges, SearchSpace):
         return ranges
-    try:  # a plant-parameter bound outside the plant's is the search's error, as before the space existed
-        return ranges.space(problem) if isinstance(ranges, ValidationSettings) else SearchSpace.of(problem, ranges, "falsify.ranges")
-    except ProblemError as exc:
-        raise ValidationError(str(exc)) from None
+    # a plant-parameter bound outside the plant's is a ValidationError of the space itself, named by its key path
+    return ranges.space(problem) if isinstance(ranges, ValidationSettings) else SearchSpace.of(problem, ranges, "falsify.ranges")
 
 
 def _check(budget: Any, seed: Any, starts: Any, chunk: Any = CHUNK) -> None:
