@@ -619,3 +619,30 @@ def test_feedforward_leaves_frozen_margins_and_buys_tracking():
     for d in (np.array([0.0, 0.0, 0.0, 1e-3]), np.array([0.1, 0.01, -0.1, 1e-3])):
         # observed relative errors 1e-12 (K_F alone) and 8e-9
         np.testing.assert_allclose(float(np.asarray(res.grad) @ d), directional_fd(ens.cost, p1, jnp.asarray(d), 1e-2), rtol=1e-6)
+
+
+def test_the_schedule_takes_the_scheduling_variables_by_name():
+    """``[problem.policy] inputs`` picks the policy's inputs among ``|alpha|``, Mach, height and speed, in the
+    given order; the names, the gain surface and the network's width follow, and bad values name the key."""
+    from ctpg.runs import config
+
+    y = jnp.array([30.0, 0.2, 800.0, 0.1, 0.05, 2.5, 6000.0])  # a_z, q, V, gamma, |alpha|, M, h
+    xc, r = jnp.array([0.3, 40.0]), jnp.array([50.0])
+    np.testing.assert_array_equal(ms.ThreeLoopAutopilot().policy_inputs(0.0, xc, y, r), [0.05, 2.5, 6000.0])
+    np.testing.assert_array_equal(ms.ThreeLoopAutopilot(inputs=("h", "M")).policy_inputs(0.0, xc, y, r), [6000.0, 2.5])
+    pr = ms.from_config(structure="three_loop_feedforward",
+                        policy={"inputs": ["M", "h"], "widths": [2, 10, 10, 4], "input_scale": [4.0, 11000.0]})
+    assert pr.structure.inputs == ("M", "h") and pr.names.inputs == ("M", "h") and pr.names.surface.axes == ("M", "h")
+    assert pr.n_params == 10 * 2 + 10 * 10 + 10 * 4 + 24
+    K = np.asarray(pr.policy_at(pr.p0)(jnp.array([2.5, 6000.0])))
+    assert K.shape == (4,) and np.all(np.isfinite(K))
+    with pytest.raises(config.ConfigError, match=r"problem\.policy\.inputs: inputs must be distinct names among abs_alpha, M, "
+                                                 r"h, V, got \['M', 'alpha'\]"):
+        ms.from_config(policy={"inputs": ["M", "alpha"], "widths": [2, 10, 10, 3], "input_scale": [4.0, 1.0]})
+    with pytest.raises(config.ConfigError, match=r"problem\.policy\.widths: .* maps 2 inputs \(M, h\) to 3 gains"):
+        ms.from_config(policy={"inputs": ["M", "h"]})
+    with pytest.raises(config.ConfigError, match=r"problem\.policy\.input_scale: one scale per input \(M, h\), e\.g\. "
+                                                 r"\[4\.0, 11000\.0\]"):
+        ms.from_config(policy={"inputs": ["M", "h"], "widths": [2, 10, 10, 3]})
+    with pytest.raises(config.ConfigError, match=r"problem\.policy\.inputs: the LPV autopilot has its own"):
+        ms.from_config(structure="lpv", policy={"inputs": ["M", "h"]})

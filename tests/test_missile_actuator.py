@@ -254,6 +254,13 @@ def test_the_signoff_commands_build_the_hard_form(tmp_path):
     ctrl = jobs.problem_controller(cfg, "missile", case="base", config=str(path), gains=None, params=None)
     assert ctrl.problem.plant.limits == ms.ActuatorLimits(D_MAX, R_MAX, Hard())
     assert jobs._signoff_problem(cfg).plant.limits.form == Hard()
+    # a run directory's parameters on this config: the replay line names the file, which `ctpg simulate` takes
+    # with a config (it refuses a run directory whose own config differs, jobs.run_config)
+    run = tmp_path / "run"
+    run.mkdir()
+    np.save(run / "params_best.npy", np.asarray(ctrl.p))
+    ctrl = jobs.problem_controller(cfg, "missile", case="base", config=str(path), gains=None, params=str(run))
+    assert ctrl.replay.params == str(run / "params_best.npy") and ctrl.label == "run"
 
 
 # ---------------------------------------------------------------- the fin's authority (trim evidence)

@@ -207,3 +207,23 @@ def test_mining_a_scenario_a_requirement_covers_when_it_covered_none():
     assert m.lam[0].shape == (1, 1) and m.lam[0][0, 0] > 0
     assert second_order_gain(res.params_final) == pytest.approx(0.64 * k_overshoot(), rel=2e-5)
     assert res.history[-1].extra["overshoot_violations"] == 0 and res.history[-1].extra["infeasible"] == 0
+
+
+def test_an_offset_adds_an_absolute_part_to_the_relative_tolerance():
+    """``offset`` writes a spec's ``0.05 |c| + 1``: ``max(fraction |c|, floor) + offset`` on the command's side
+    (overshoot) and on both (settling, steady state); a negative one is refused naming it."""
+    import jax.numpy as jnp
+
+    sig = x1
+    for c, want in ((20.0, 0.05 * 20 + 1.0), (-4.0, 1.5 + 1.0), (0.0, 1.5 + 1.0)):
+        r = jnp.array([c])
+        s = ctpg.settling(sig, after=1.0, band=0.05, floor=1.5 if c != 20.0 else 0.0, offset=1.0)
+        assert float(s.upper(r, None)) == pytest.approx(c + want, abs=1e-14)
+        assert float(s.lower(r, None)) == pytest.approx(c - want, abs=1e-14)
+    o = ctpg.overshoot(sig, max_fraction=0.1, offset=1.0)
+    assert float(o.upper(jnp.array([30.0]), None)) == pytest.approx(34.0, abs=1e-14)
+    assert float(o.lower(jnp.array([-30.0]), None)) == pytest.approx(-34.0, abs=1e-14)
+    ss = ctpg.steady_state_error(sig, tolerance=0.02, after=2.5, offset=0.5)
+    assert float(ss.upper(jnp.array([50.0]), None)) == pytest.approx(51.5, abs=1e-14)
+    with pytest.raises(RequirementError, match=r"offset.*must be a number >= 0"):
+        ctpg.settling(sig, after=1.0, offset=-1.0)

@@ -187,12 +187,14 @@ class Eventually(AbstractTimeRequirement):
 
 
 # ------------------------------------------------------------------ helpers (step-response terms)
-def _relative(command: Callable[[Any, Any], Any], fraction: float, floor: float) -> Callable[[Any, Any], Any]:
-    """``(r, theta) -> max(fraction |c|, floor)``, ``c = command(r, theta)``: a tolerance relative to
-    the command with an absolute floor."""
+def _relative(command: Callable[[Any, Any], Any], fraction: float, floor: float, offset: float = 0.0
+              ) -> Callable[[Any, Any], Any]:
+    """``(r, theta) -> max(fraction |c|, floor) + offset``, ``c = command(r, theta)``: a tolerance
+    relative to the command with an absolute floor, or an absolute part added to it (a spec written
+    ``0.05 |c| + 1 m/s^2``)."""
     import jax.numpy as jnp
 
-    return lambda r, theta: jnp.maximum(fraction * jnp.abs(command(r, theta)), floor)
+    return lambda r, theta: jnp.maximum(fraction * jnp.abs(command(r, theta)), floor) + offset
 
 
 def _check_helper(owner: str, **values: float) -> None:
@@ -212,9 +214,10 @@ def _min_command(command: Callable[[Any, Any], Any], minimum: float, where: Call
     return lambda r, theta: (jnp.abs(command(r, theta)) >= minimum) & jnp.asarray(where(r, theta), bool)
 
 
-def overshoot(signal: Signal, *, max_fraction: float, floor: float = 0.0, command: Callable[[Any, Any], Any] | None = None,
-              min_command: float = 0.0, during: tuple[float | None, float | None] | None = None, **common: Any) -> Always:
-    """The response never goes beyond the command ``c`` by more than ``max(max_fraction |c|, floor)``
+def overshoot(signal: Signal, *, max_fraction: float, floor: float = 0.0, offset: float = 0.0,
+              command: Callable[[Any, Any], Any] | None = None, min_command: float = 0.0,
+              during: tuple[float | None, float | None] | None = None, **common: Any) -> Always:
+    """The response never goes beyond the command ``c`` by more than ``max(max_fraction |c|, floor) + offset``
     (on the command's side: above a positive command, below a negative one); scenarios with
     ``|c| < min_command`` are not covered (an overshoot of a zero command is not defined).
 
@@ -226,27 +229,27 @@ def overshoot(signal: Signal, *, max_fraction: float, floor: float = 0.0, comman
     them uncovered)."""
     import jax.numpy as jnp
 
-    _check_helper("overshoot", max_fraction=max_fraction, floor=floor, min_command=min_command)
+    _check_helper("overshoot", max_fraction=max_fraction, floor=floor, offset=offset, min_command=min_command)
     c = command or _first_reference
-    tol = _relative(c, max_fraction, floor)
+    tol = _relative(c, max_fraction, floor, offset)
     upper = lambda r, theta: jnp.where(c(r, theta) >= 0, c(r, theta) + tol(r, theta), jnp.inf)
     lower = lambda r, theta: jnp.where(c(r, theta) >= 0, -jnp.inf, c(r, theta) - tol(r, theta))
     return Always(signal, upper=upper, lower=lower, during=during, where=_min_command(c, min_command, common.pop("where", None)),
                   **{"name": "overshoot", **common})
 
 
-def settling(signal: Signal, *, after: float, band: float = 0.05, floor: float = 0.0,
+def settling(signal: Signal, *, after: float, band: float = 0.05, floor: float = 0.0, offset: float = 0.0,
              command: Callable[[Any, Any], Any] | None = None, min_command: float = 0.0, **common: Any) -> Always:
-    """From ``after`` to the horizon's end the response stays within ``max(band |c|, floor)`` of the
-    command ``c``: ``Always_[after, t_f] (|g - c| <= tol)``.
+    """From ``after`` to the horizon's end the response stays within ``max(band |c|, floor) + offset`` of
+    the command ``c``: ``Always_[after, t_f] (|g - c| <= tol)``.
 
     With the defaults ``floor = 0`` and ``min_command = 0`` a zero command gets no tolerance,
     which only an exactly zero response meets (robustness 0 at best): where the envelope holds
     zero or small commands, give ``floor`` (an absolute tolerance) or ``min_command`` (to leave
     them uncovered)."""
-    _check_helper("settling", after=after, band=band, floor=floor, min_command=min_command)
+    _check_helper("settling", after=after, band=band, floor=floor, offset=offset, min_command=min_command)
     c = command or _first_reference
-    tol = _relative(c, band, floor)
+    tol = _relative(c, band, floor, offset)
     return Always(signal, upper=lambda r, theta: c(r, theta) + tol(r, theta), lower=lambda r, theta: c(r, theta) - tol(r, theta),
                   during=(float(after), None), where=_min_command(c, min_command, common.pop("where", None)),
                   **{"name": "settling", **common})
@@ -266,19 +269,20 @@ def rise(signal: Signal, *, by: float, fraction: float = 0.9, command: Callable[
                       where=_min_command(c, min_command, common.pop("where", None)), **{"name": "rise", **common})
 
 
-def steady_state_error(signal: Signal, *, tolerance: float, after: float, floor: float = 0.0,
+def steady_state_error(signal: Signal, *, tolerance: float, after: float, floor: float = 0.0, offset: float = 0.0,
                        command: Callable[[Any, Any], Any] | None = None, min_command: float = 0.0, **common: Any) -> Always:
     """From ``after`` to the horizon's end the error to the command ``c`` stays within
-    ``max(tolerance |c|, floor)``: :func:`settling` with its own name, for the end of the response
+    ``max(tolerance |c|, floor) + offset``: :func:`settling` with its own name, for the end of the response
     (``after`` late in the horizon, ``tolerance`` the steady-state one).
 
     With the defaults ``floor = 0`` and ``min_command = 0`` a zero command gets no tolerance,
     which only an exactly zero response meets (robustness 0 at best): where the envelope holds
     zero or small commands, give ``floor`` (an absolute tolerance) or ``min_command`` (to leave
     them uncovered)."""
-    _check_helper("steady_state_error", tolerance=tolerance, floor=floor, after=after, min_command=min_command)
+    _check_helper("steady_state_error", tolerance=tolerance, floor=floor, offset=offset, after=after,
+                  min_command=min_command)
     c = command or _first_reference
-    tol = _relative(c, tolerance, floor)
+    tol = _relative(c, tolerance, floor, offset)
     return Always(signal, upper=lambda r, theta: c(r, theta) + tol(r, theta), lower=lambda r, theta: c(r, theta) - tol(r, theta),
                   during=(float(after), None), where=_min_command(c, min_command, common.pop("where", None)),
                   **{"name": "steady_state_error", **common})

@@ -191,10 +191,10 @@ FROZEN_REQUIREMENT_KEYS = {
 TIME_REQUIREMENT_KEYS = {
     "always": ("upper", "lower", "during"),
     "eventually": ("upper", "lower", "during"),
-    "overshoot": ("max_fraction", "floor", "min_command", "command", "during"),
-    "settling": ("after", "band", "floor", "min_command", "command"),
+    "overshoot": ("max_fraction", "floor", "offset", "min_command", "command", "during"),
+    "settling": ("after", "band", "floor", "offset", "min_command", "command"),
     "rise": ("by", "fraction", "min_command", "command"),
-    "steady_state_error": ("tolerance", "after", "floor", "min_command", "command"),
+    "steady_state_error": ("tolerance", "after", "floor", "offset", "min_command", "command"),
     "magnitude": ("max_abs", "during"),
 }
 #: What each time-domain kind cannot do without (``always``/``eventually``: a bound, checked by the object).

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 from ctpg.model.antiwindup import AbstractAntiWindup
 from ctpg.model.checks import ConfigError
 from ctpg.model.policies import MLP, Bounded, Constant, Normalised
-from ctpg.model.structures import AbstractStructure, AbstractTrimmable
+from ctpg.model.structures import AbstractStructure, AbstractTrimmable, StructureError
 from ctpg.systems.missile.plant import (
     GAIN_NAMES,
     GAIN_NAMES_FEEDFORWARD,
@@ -42,6 +42,13 @@ Array = jax.Array
 
 #: Characteristic maxima ``(alpha_max, M_max, h_max)`` normalising the policy inputs.
 INPUT_SCALE = (math.pi / 6, 4.0, 11000.0)
+#: The outputs a schedule may use, by name (:data:`ctpg.systems.missile.plant.Y_NAMES`): the flight
+#: condition and ``|alpha|`` (the paper's), and their index in ``y``.
+SCHEDULING_VARIABLES = {"abs_alpha": Y_ABS_ALPHA, "M": Y_MACH, "h": Y_H, "V": Y_V}
+#: The paper's scheduling variables (Section 4.2): ``|alpha|``, Mach and height.
+PAPER_INPUTS = ("abs_alpha", "M", "h")
+#: Each scheduling variable's characteristic maximum (its :data:`INPUT_SCALE` entry; 1000 m/s for ``V``).
+INPUT_SCALES = {"abs_alpha": math.pi / 6, "M": 4.0, "h": 11000.0, "V": 1000.0}
 #: Gain bounds of the scaling layer for ``(K_A, K_I, K_R)``.
 K_LB = (1e-3, 1e-3, 1e-3)
 K_UB = (4.0, 0.2, 2.0)
@@ -62,8 +69,9 @@ class ThreeLoopAutopilot(AbstractStructure, AbstractTrimmable):
     """The three-loop autopilot plus the reference model; implements :class:`ctpg.model.problem.Structure`.
 
     ``x_c = [x_int, a_z_ref]`` starting at 0, ``r = [a_z_cmd]``,
-    ``K = [K_A, K_I, K_R]`` from the policy, which sees ``[|alpha|, M, h]``
-    (raw: the normalisation is the policy's :class:`ctpg.model.policies.Normalised` layer)::
+    ``K = [K_A, K_I, K_R]`` from the policy, which sees ``[|alpha|, M, h]`` (the paper's; ``inputs`` chooses
+    others among :data:`SCHEDULING_VARIABLES`, e.g. ``("M", "h")``, the flight condition alone: no kink at
+    ``alpha = 0``) (raw: the normalisation is the policy's :class:`ctpg.model.policies.Normalised` layer)::
 
         dx_int/dt   = K_A (a_z_cmd - a_z) + q + (a_z_cmd + g cos(gamma)) / V
         da_z_ref/dt = (a_z_cmd - a_z_ref) / tau_ref
@@ -92,11 +100,18 @@ class ThreeLoopAutopilot(AbstractStructure, AbstractTrimmable):
     tau_ref: float = eqx.field(default=TAU_REF, static=True)
     feedforward: bool = eqx.field(default=False, static=True)
     anti_windup: AbstractAntiWindup | None = eqx.field(default=None, static=True)
+    #: the scheduling variables the policy sees, by name among :data:`SCHEDULING_VARIABLES` (the paper's:
+    #: ``|alpha|``, Mach, height)
+    inputs: tuple[str, ...] = eqx.field(default=PAPER_INPUTS, static=True)
     n_xc: ClassVar[int] = 2
     n_gains: int = eqx.field(init=False, static=True)
 
     def __post_init__(self) -> None:
         self.n_gains = len(self.gain_names())
+        unknown = [v for v in self.inputs if v not in SCHEDULING_VARIABLES]
+        if not self.inputs or unknown or len(set(self.inputs)) != len(self.inputs):
+            raise StructureError(f"ThreeLoopAutopilot: inputs must be distinct names among {', '.join(SCHEDULING_VARIABLES)}, "
+                                 f"got {list(self.inputs)}")
 
     def gain_names(self) -> tuple[str, ...]:
         """``(K_A, K_I, K_R)``, and ``K_F`` with the feedforward."""
@@ -106,7 +121,7 @@ class ThreeLoopAutopilot(AbstractStructure, AbstractTrimmable):
         return jnp.zeros((2,), r.dtype)
 
     def policy_inputs(self, t: Array, xc: Array, y: Array, r: Array) -> Array:
-        return jnp.stack([y[Y_ABS_ALPHA], y[Y_MACH], y[Y_H]])
+        return jnp.stack([y[SCHEDULING_VARIABLES[v]] for v in self.inputs])
 
     def dynamics(self, t: Array, xc: Array, y: Array, r: Array, K: Array) -> Array:
         a_z_cmd = r[R_AZ_CMD]

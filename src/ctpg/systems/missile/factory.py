@@ -17,12 +17,16 @@ from ctpg.model.policies import MLP, Bounded, Constant, Normalised
 from ctpg.model.problem import Cost, Problem, SolverSettings
 from ctpg.model.regularisers import L2Regulariser
 from ctpg.model.scenarios import Scenarios
+from ctpg.model.signals import Surface
 from ctpg.systems.missile import lpv as missile_lpv
 from ctpg.systems.missile.autopilot import (
     FEEDFORWARD_POLICY,
     INPUT_SCALE,
+    INPUT_SCALES,
     K_LB,
     K_UB,
+    PAPER_INPUTS,
+    SCHEDULING_VARIABLES,
     WIDTHS,
     ThreeLoopAutopilot,
     check_case,
@@ -63,6 +67,7 @@ def make_problem(
     feedforward: bool = False,
     limits: ActuatorLimits | None = None,
     anti_windup: AbstractAntiWindup | None = None,
+    inputs: tuple[str, ...] = PAPER_INPUTS,
 ) -> Problem:
     """The paper's missile autopilot problem (Table 2).
 
@@ -74,10 +79,11 @@ def make_problem(
     ``K_F`` (:class:`ThreeLoopAutopilot`; the policy then gives four gains). ``limits``: the fin's
     deflection and rate limits (:class:`ctpg.systems.missile.plant.ActuatorLimits`; None: none, the paper's
     plant). ``anti_windup``: the autopilot's integrator anti-windup (:mod:`ctpg.model.antiwindup`; None:
-    none, the paper's). Solver: Tsit5 on ``[0, 3]`` s, saved every 0.01 s.
+    none, the paper's). ``inputs``: the scheduling variables the policy sees (``ThreeLoopAutopilot.inputs``; a
+    ``policy`` must be given for others than the paper's). Solver: Tsit5 on ``[0, 3]`` s, saved every 0.01 s.
     """
     check_case(case)
-    structure = ThreeLoopAutopilot(g=constants.g, feedforward=feedforward, anti_windup=anti_windup)
+    structure = ThreeLoopAutopilot(g=constants.g, feedforward=feedforward, anti_windup=anti_windup, inputs=tuple(inputs))
     if policy is None:
         policy = make_policy(case, seed=seed, init=init, dtype=dtype, **(FEEDFORWARD_POLICY if feedforward else {}))
     return Problem(
@@ -91,9 +97,22 @@ def make_problem(
         valid=valid_region(),
         failure_cost=failure_cost,
         failure_gradient=failure_gradient,
-        names=dataclasses.replace(NAMES, K=structure.gain_names()),
+        names=scheduled_names(structure),
         dtype=dtype,
     )
+
+
+def scheduled_names(structure: ThreeLoopAutopilot) -> Any:
+    """:data:`NAMES` for ``structure``: its gains, its scheduling variables as the policy inputs, and gain
+    surfaces over Mach and height where ``|alpha|`` is not scheduled on."""
+    names = dataclasses.replace(NAMES, K=structure.gain_names(), inputs=structure.inputs)
+    if "abs_alpha" in structure.inputs:
+        return names
+    axes = tuple(v for v in ("M", "h", "V") if v in structure.inputs)[:2]
+    if len(axes) < 2:
+        return dataclasses.replace(names, surface=None)
+    ranges = {"M": (1.5, 3.2), "h": (4000.0, 9000.0), "V": (600.0, 1000.0)}
+    return dataclasses.replace(names, surface=Surface(axes, ranges={a: ranges[a] for a in axes}))
 
 
 # ----------------------------------------------------------- config factory
@@ -120,6 +139,9 @@ class PolicySection:
     k_ub: list[float] = dataclasses.field(default_factory=lambda: list(K_UB))
     input_scale: list[float] = dataclasses.field(default_factory=lambda: list(INPUT_SCALE))
     init: str = "glorot"
+    #: the scheduling variables, the network's inputs (:data:`ctpg.systems.missile.autopilot.SCHEDULING_VARIABLES`);
+    #: ``widths[0]`` and ``input_scale`` follow them
+    inputs: list[str] = dataclasses.field(default_factory=lambda: list(PAPER_INPUTS))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -249,6 +271,7 @@ def from_config(
     from ctpg.model.policies import PolicyError
     from ctpg.model.problem import ProblemError
     from ctpg.model.scenarios import ScenarioError
+    from ctpg.model.structures import StructureError
 
     if structure not in STRUCTURES:
         raise ConfigError(f"problem.structure: unknown structure {structure!r}; known: {', '.join(STRUCTURES)}")
@@ -274,6 +297,9 @@ def from_config(
     if any(v <= 0 for v in sc.V0):
         raise ConfigError(f"problem.scenarios.V0: speeds must be positive, got {sc.V0}")
     if structure == "lpv":
+        if pc.inputs != list(PAPER_INPUTS):
+            raise ConfigError("problem.policy.inputs: the LPV autopilot has its own scheduling inputs; only for the "
+                              "three-loop autopilot (problem.structure = \"three_loop\" or \"three_loop_feedforward\")")
         if windup is not None:
             raise ConfigError("problem.actuator.anti_windup_gain: only for the three-loop autopilot "
                               "(problem.structure = \"three_loop\" or \"three_loop_feedforward\"), not \"lpv\"")
@@ -281,11 +307,20 @@ def from_config(
         return problem if limits is None else problem.with_(plant=problem.plant.with_limits(limits))
     if lpv:
         raise ConfigError("problem.lpv: only used with problem.structure = \"lpv\"")
-    names = ThreeLoopAutopilot(feedforward=feedforward).gain_names()
-    n = len(names)
-    if len(pc.widths) < 2 or pc.widths[0] != 3 or pc.widths[-1] != n:
-        raise ConfigError(f"problem.policy.widths: the missile policy of structure {structure!r} maps 3 inputs to "
-                          f"{n} gains ({', '.join(names)}), got {pc.widths}")
+    if not isinstance(pc.inputs, list) or not all(isinstance(v, str) for v in pc.inputs):
+        raise ConfigError(f"problem.policy.inputs: expected a list of names among {', '.join(SCHEDULING_VARIABLES)}, "
+                          f"got {pc.inputs!r}")
+    try:
+        names = ThreeLoopAutopilot(feedforward=feedforward, inputs=tuple(pc.inputs)).gain_names()
+    except StructureError as exc:
+        raise ConfigError(f"problem.policy.inputs: {str(exc).split(': ', 1)[-1]}") from None
+    n, m = len(names), len(pc.inputs)
+    if len(pc.widths) < 2 or pc.widths[0] != m or pc.widths[-1] != n:
+        raise ConfigError(f"problem.policy.widths: the missile policy of structure {structure!r} maps {m} inputs "
+                          f"({', '.join(pc.inputs)}) to {n} gains ({', '.join(names)}), got {pc.widths}")
+    if pc.kind != "constant" and len(pc.input_scale) != m:
+        raise ConfigError(f"problem.policy.input_scale: one scale per input ({', '.join(pc.inputs)}), e.g. "
+                          f"{[INPUT_SCALES[v] for v in pc.inputs]}, got {pc.input_scale}")
     for key in ("k_lb", "k_ub"):
         if len(getattr(pc, key)) != n:
             raise ConfigError(f"problem.policy.{key}: structure {structure!r} has {n} gains ({', '.join(names)}), "
@@ -312,6 +347,7 @@ def from_config(
             feedforward=feedforward,
             limits=limits,
             anti_windup=windup,
+            inputs=tuple(pc.inputs),
         )
     except PolicyError as exc:
         raise ConfigError(reworded(exc, "problem.policy", {"lower": "k_lb", "upper": "k_ub"}) or f"problem.policy: {exc}") from None
