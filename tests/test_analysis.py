@@ -489,6 +489,7 @@ def test_pole_summary_takes_the_pair_with_the_largest_real_part_as_control_damp_
     assert pole_summary(np.array([-1.0, -2.0])) == {"cl_max_real": -1.0, "zeta_dom": None, "wn_dom": None, "pole_dom": None}
 
 
+@pytest.mark.slow
 def test_missile_trim_beyond_the_fin_limit_is_flagged_and_linearised_inside(missile_base, tmp_path):
     """With a 30 deg fin limit the trim and the linearisation are those without limits; the points whose trim fin is
     beyond 30 deg are flagged in the rows, margins.csv, analysis.json and the report (some of the grid's points are: high

@@ -82,6 +82,7 @@ def pi_problem(anti_windup, plant: str, T: float = 6.0, step: float = 1.0) -> Pr
                    solver=SolverSettings(rtol=1e-10, atol=1e-12, save_dt=0.01))
 
 
+@pytest.mark.slow
 def test_against_an_error_that_persists_the_integrator_follows_the_closed_form():
     """``e = 1`` throughout: windup ``x_I = t``; back-calculation ``x_I = t`` up to ``t1``, then
     ``x* - exp(-k_t (t - t1)) / k_t`` with ``x* = t1 + 1/k_t``, where ``u`` settles at ``limit + K_I / k_t``."""
@@ -101,6 +102,7 @@ def overshoot(anti_windup, plant: str = "integrator", step: float = 3.0) -> floa
     return float(np.max(traj.x[0, :, 0]) / step - 1.0)
 
 
+@pytest.mark.slow
 def test_on_a_saturated_step_back_calculation_removes_the_overshoot_windup_adds():
     """A step of 3 to an integrator behind the saturating actuator (``u`` starts at 1.2, beyond the limit 1):
     the integrator winds up and the overshoot grows beyond the unsaturated loop's (47 %, the same for any
@@ -113,6 +115,7 @@ def test_on_a_saturated_step_back_calculation_removes_the_overshoot_windup_adds(
 
 
 # ---------------------------------------------------------------- the gradient
+@pytest.mark.slow
 def test_the_gradient_through_the_back_calculation_matches_central_differences_and_discretise_then_optimise():
     """``dJ/dK`` of the saturated step at constant gains (the policy's parameters are the gains) by the
     interpolating adjoint, against central differences and against :class:`ctpg.solve.gradients.Direct`

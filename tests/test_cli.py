@@ -69,6 +69,7 @@ def test_interrupted_and_resumed_train_has_the_same_history(tmp_path, trained, s
     assert cli.main(args) == 2
 
 
+@pytest.mark.slow
 def test_evaluate_json(capsys, small_config):
     assert cli.main(["evaluate", "missile", "--config", small_config, "--seed", "3", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
@@ -108,6 +109,7 @@ def test_simulate_fixed_gains_json_csv_plot(capsys, tmp_path, small_config):
     assert png.stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_simulate_all_scenarios_with_params(capsys, trained, small_config):
     assert cli.main(["simulate", "missile", "--config", small_config, "--params", str(trained / "params_best.npy"), "--json"]) == 0
     out = json.loads(capsys.readouterr().out)

@@ -194,6 +194,7 @@ def test_dense_state_equals_evaluate(lqr_passes):
 # ------------------------------------------------------ step accounting (pendulum)
 
 
+@pytest.mark.slow
 def test_forward_grid_takes_no_step_longer_than_a_forward_step(pendulum_default, pendulum_p):
     """At default tolerances on the pendulum the forward-grid pass never crosses a forward grid
     point, so its accepted steps are at least the forward solve's accepted steps (each scenario)."""

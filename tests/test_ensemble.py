@@ -74,6 +74,7 @@ def test_diverging_scenario_is_cut_off_penalised_and_counted(with_and_without, n
     assert float(a.J) == pytest.approx((J_healthy_sum + PENALTY) / 3 + REG * w**2, rel=1e-12)
 
 
+@pytest.mark.slow
 def test_step_size_collapse_is_a_reported_failure():
     """A vector field that turns NaN inside the valid region: steps collapse -> failed, finite."""
     plant = FunctionPlant(lambda t, x, u: jnp.where(x > 1.5, jnp.nan, 1.0) + 0 * u, lambda t, x: x, n_x=1, n_u=1)

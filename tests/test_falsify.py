@@ -31,6 +31,7 @@ def worst_known():
     return w, J
 
 
+@pytest.mark.slow
 def test_falsify_finds_the_interior_worst_case_that_sampling_misses(resonance, worst_known):
     """Budget 30: the adjoint search within 0.5 % of the closed-form maximum (it gets within 2e-5),
     sampling with the same budget and seed not (1.9 % short)."""
@@ -66,6 +67,7 @@ def test_bad_arguments_are_named(resonance, kw, message):
         falsify(resonance, resonance.p0, **{"ranges": RANGE, **kw})
 
 
+@pytest.mark.slow
 def test_the_gradient_in_labels_goes_through_the_scenario_set_s_build():
     """The pendulum's labels (initial angle and reference, through its build) and a plant parameter:
     dJ/du against central differences of the evaluator's own costs (rel 1e-6)."""
@@ -102,6 +104,7 @@ def test_the_nominal_missile_schedule_is_falsified_and_the_replay_reproduces_it(
     assert sim["failed"] and sim["status"] == failed["status"]  # (simulate reports the cost up to the exit)
 
 
+@pytest.mark.slow
 def test_the_command_line_writes_the_report_and_names_bad_input(tmp_path, capsys):
     from ctpg.cli import main as cli
 

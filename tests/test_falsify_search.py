@@ -34,6 +34,7 @@ def J_star():
     (CMAES(), 1e-3),           # 1.0e-4
     (Uniform(), 3e-2),         # 1.9e-2: blind samples are the loosest
 ])
+@pytest.mark.slow
 def test_each_searcher_reaches_the_closed_form_worst_case(resonance, J_star, search, tol):
     """Budget 40 evaluations, seed 0, on the same evaluator: the best cost within ``tol`` (relative) of the closed-form
     maximum and never above it, its cost the closed form's at its frequency (the evaluator's scenario), the result
@@ -99,6 +100,7 @@ def test_sample_search_is_the_uniform_searcher(resonance):
     assert a.search == b.search == "uniform" and a.costs.tolist() == b.costs.tolist()
 
 
+@pytest.mark.slow
 def test_black_box_searches_take_the_robustness_objective():
     """CMA-ES on the least robustness of u = k (r - x1) on 1/(s (s + a)), k = 4, a in [1, 3]: the overshoot bound's
     robustness is least at a = 1, max_fraction - overshoot(4, 1) (tests/test_falsify.py's known answer), reached
@@ -180,6 +182,7 @@ def test_the_command_line_runs_the_named_searchers_and_reports_the_accounting(tm
 
 
 
+@pytest.mark.slow
 def test_the_2d_known_answer_of_the_comparison_is_the_simulated_cost(resonance):
     """docs/examples/falsification_search.py's closed form (resonance_cost with the phase z_0 = (0, 0, s, 1)) is the
     cost ctpg simulates at three points of its box (rel 1e-6), and its worst case the larger of the two corners'."""

@@ -104,6 +104,7 @@ def test_sigterm_and_sigint_checkpoint_and_exit_130(tmp_path, small_config, refe
 
 
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")  # the swallowed interrupt, as Python reports it
+@pytest.mark.slow
 def test_an_interrupt_swallowed_during_compilation_still_stops_the_run(tmp_path, small_config, capsys, monkeypatch):
     """SIGINT that lands in a destructor (as during JAX's compilation) is printed as "Exception ignored"
     by Python and lost; the run must stop at its next iterate anyway (exit 130, a resume line)."""
@@ -287,6 +288,7 @@ def test_a_read_only_out_folder_is_one_line(tmp_path, capsys):
     assert capsys.readouterr().err.strip().endswith(f"{ro / 'run'}: permission denied")
 
 
+@pytest.mark.slow
 def test_a_full_disk_stops_the_run_cleanly_and_the_resume_continues_it(tmp_path, small_config, capsys, monkeypatch, reference):
     """The disk fills at the fourth checkpoint: one line, exit 2, no temporary file left (they kept a
     full disk full); once there is room, the resume gives the uninterrupted history."""

@@ -43,6 +43,7 @@ def test_euler_converges_to_closed_form(lqr_tight):
 
 
 @pytest.mark.parametrize("name", ALL)
+@pytest.mark.slow
 def test_lqr_gradient_matches_fd_of_own_cost(lqr_tight, name):
     ens = lqr_tight[name]
     p = np.asarray(lqr_tight.problem.p0)
@@ -83,6 +84,7 @@ def test_adjoints_match_direct_at_default_tolerances(lqr_default, pendulum_defau
         assert np.linalg.norm(g - g_ref) / np.linalg.norm(g_ref) < 1e-2
 
 
+@pytest.mark.slow
 def test_per_scenario_results_under_vmap_match_single_scenario(pendulum_tight, pendulum_p):
     prob = pendulum_tight.problem
     batched = pendulum_tight["interpolating"](pendulum_p).per_scenario
@@ -206,6 +208,7 @@ def _scenario_grads(problem, method, p, x0s, rs, thetas):
 
 
 @pytest.mark.parametrize("name", ["interpolating", "backsolve"])
+@pytest.mark.slow
 def test_the_derivative_in_the_initial_state_matches_the_closed_form(lqr_tight, name):
     """``J(x_0) = x_0^T M x_0`` (:func:`closed_form_cost`), so ``dJ/dx_0 = 2 M x_0``: the costate at t_0
     (the default pass and the one that re-integrates the state; every method is checked against
@@ -271,6 +274,7 @@ def _scenario_derivatives(cache, p, name):
 
 
 @pytest.mark.parametrize("name", ALL)
+@pytest.mark.slow
 def test_the_derivatives_in_the_scenario_match_finite_differences_and_direct(pendulum_tight, pendulum_p, name):
     """The pendulum's cost in its initial state, reference and plant parameters (mass and damping
     scales, set away from nominal), under vmap: central differences of the method's own cost (rel
@@ -289,6 +293,7 @@ def test_the_derivatives_in_the_scenario_match_finite_differences_and_direct(pen
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-10)
 
 
+@pytest.mark.slow
 def test_a_failed_scenario_has_no_derivative_in_the_scenario(pendulum_tight, pendulum_p):
     """The first scenario of the batch above moved outside the valid region from the start: its cost is
     the failure cost and it has no derivatives (the same compiled function, so no new compile)."""

@@ -98,6 +98,7 @@ def check_stiff(res, tsit5_stiff):
     np.testing.assert_allclose(np.asarray(res.grad), np.asarray(tsit5_stiff.grad), rtol=2e-6)
 
 
+@pytest.mark.slow
 def test_kvaerno5_matches_the_analytic_gradient_and_tsit5_on_a_stiff_plant(kvaerno5_stiff, tsit5_stiff):
     res = kvaerno5_stiff(W0.ravel())
     check_stiff(res, tsit5_stiff)
@@ -107,12 +108,14 @@ def test_kvaerno5_matches_the_analytic_gradient_and_tsit5_on_a_stiff_plant(kvaer
 
 
 @pytest.mark.parametrize("method", [Interpolating(grid="adaptive"), Direct()], ids=["interpolating-adaptive", "direct"])
+@pytest.mark.slow
 def test_kvaerno5_through_the_other_backward_passes(method, tsit5_stiff):
     """The free adaptive backward solve (diffrax's own loop; the quadrature and backsolve adjoints use the
     same) and reverse mode through the implicit forward solve (the reference, discretise-then-optimise)."""
     check_stiff(Ensemble(stiff_problem(dfx.Kvaerno5()), method)(W0.ravel()), tsit5_stiff)
 
 
+@pytest.mark.slow
 def test_kvaerno5_gradient_matches_central_differences_of_its_own_cost(kvaerno5_stiff):
     p = W0.ravel()
     g = np.asarray(kvaerno5_stiff(p).grad)
@@ -120,6 +123,7 @@ def test_kvaerno5_gradient_matches_central_differences_of_its_own_cost(kvaerno5_
         assert g @ d == pytest.approx(directional_fd(kvaerno5_stiff.cost, p, d, 1e-3), rel=2e-6)
 
 
+@pytest.mark.slow
 def test_implicit_euler_matches_the_analytic_gradient():
     """The first-order implicit solver the issue names, with the default gradient method (loosely: first order)."""
     res = Ensemble(stiff_problem(dfx.ImplicitEuler(), rtol=1e-4, atol=1e-6, max_steps=20000), Interpolating())(W0.ravel())
@@ -128,6 +132,7 @@ def test_implicit_euler_matches_the_analytic_gradient():
     np.testing.assert_allclose(np.asarray(res.grad), exact_grad(W0), rtol=3e-2)
 
 
+@pytest.mark.slow
 def test_the_stage_solves_iterate_until_they_converge():
     """Van der Pol at mu = 1000 with Kvaerno5 as ctpg runs it (:func:`ctpg.solve.forward.prepared_solver`):
     diffrax's ``VeryChord`` under optimistix 0.1 stops at its second iterate with a failure code, so every
@@ -180,6 +185,7 @@ def pendulum_tsit5(tmp_path_factory):
     return Ensemble(problem, Interpolating())(problem.p0)
 
 
+@pytest.mark.slow
 def test_ctpg_evaluate_with_kvaerno5_matches_tsit5(capsys, tmp_path, pendulum_tsit5):
     """``[solver] name = "Kvaerno5"`` through the config and ``ctpg evaluate`` (before: it crashed)."""
     f = tmp_path / "k5.toml"

@@ -170,6 +170,7 @@ print([m for m in sys.modules if any(m == h or m.startswith(h + ".") for h in he
 """
 
 
+@pytest.mark.slow
 def test_a_command_imports_control_matplotlib_and_scipy_stats_only_where_needed():
     """``ctpg simulate`` without figures loads no python-control, matplotlib, scipy.stats or ONNX (over 1 s of CPU
     for each process that would)."""

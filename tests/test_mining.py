@@ -30,6 +30,7 @@ def full(problem):
     return ctpg.tune(problem, phases=PHASES, mining=MINING)
 
 
+@pytest.mark.slow
 def test_each_round_adds_the_worst_scenarios_the_search_found(problem, full):
     st = full.state
     assert st.mining_round == 2 and [row["round"] for row in st.mined] == [1, 1, 2, 2]
@@ -48,6 +49,7 @@ def test_each_round_adds_the_worst_scenarios_the_search_found(problem, full):
     assert ev(np.asarray(alone.params_final)).J == pytest.approx(full.history[7].J, rel=1e-12)
 
 
+@pytest.mark.slow
 def test_a_run_stopped_inside_a_mining_round_resumes_with_the_same_rounds(problem, full, tmp_path):
     d = tmp_path / "run"
     part = ctpg.train(problem, d, phases=PHASES, mining=MINING, checkpoint_every=1,
@@ -72,6 +74,7 @@ def test_a_run_stopped_inside_a_mining_round_resumes_with_the_same_rounds(proble
     assert summ["mining"]["round_start_iterations"] == [0, 7, 14]
 
 
+@pytest.mark.slow
 def test_the_scenarios_added_are_spread_apart(problem, full):
     """With ``spread`` the rows are at least that fraction of each range apart (max over the names)."""
     mining = Mining(rounds=1, falsify_budget=12, add=3, spread=0.3)
@@ -102,6 +105,7 @@ def test_bad_mining_settings_are_named(kw, message):
         Mining(**kw)
 
 
+@pytest.mark.slow
 def test_the_command_line_mines_from_a_mining_table(tmp_path, capsys):
     from ctpg.cli import main as cli
 

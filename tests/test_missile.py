@@ -411,6 +411,7 @@ def test_plant_parameters_scale_the_coefficients_and_the_actuator():
         assert float(y1[ms.Y_AZ]) == float(a1.a_z)
 
 
+@pytest.mark.slow
 def test_nominal_cost_and_gradient_unchanged(interp_grad):
     """At the Glorot point of seed 0 the 108-scenario J is the value computed before plant
     parameters existed (commit 1e3c751: 275.523790554887): nominal parameters enter as
@@ -488,6 +489,7 @@ def test_robust_case_and_validation_model():
         cfgmod.build_problem(cfgmod.load("missile", "robust").replace(problem={"scenarios": {"uncertainty": {"cx_scale": [0.9, 1.1]}}}))
 
 
+@pytest.mark.slow
 def test_signoff_case():
     """Case signoff (issue #21): 216 scenarios (the paper's heights and speeds, commands +-50, 75, 100,
     3 airframes each, each from its own initial alpha in +-2 deg), hard frozen-loop margin requirements

@@ -82,6 +82,7 @@ def _actuator_run(plant, x0, delta_c, t1, rtol=1e-9, atol=1e-12, params=NOMINAL,
 
 
 @pytest.mark.parametrize("form, tol_deg", [(Hard(), 1e-3), (Smooth(50.0), 0.15)])
+@pytest.mark.slow
 def test_a_saturating_step_stays_within_the_limits(form, tol_deg):
     """A fin slewing from -30 deg to a 60 deg demand and back to -60: |delta| <= 30 deg + tol (hard: 0.001 deg at
     rtol 1e-9; smooth: its rounding, 0.15 deg at sharpness 50) and |delta_dot| <= 500 deg/s (+1e-3 deg/s), with
@@ -97,6 +98,7 @@ def test_a_saturating_step_stays_within_the_limits(form, tol_deg):
     assert d[len(up) - 1] == pytest.approx(30.0, abs=tol_deg) and d[-1] == pytest.approx(-30.0, abs=tol_deg)
 
 
+@pytest.mark.slow
 def test_the_closed_loop_at_a_fin_it_cannot_reach_stays_inside_at_default_tolerances():
     """8 km, 700 m/s, a_z,cmd = 100 m/s^2 needs 41 deg of fin: with the limits the fin stops at 30 deg. At the missile's
     own tolerances (rtol 1e-3) the explicit solver steps across the corners: the fin stays within 0.1 deg of its stop
@@ -122,6 +124,7 @@ def _jac_fd(f, x, h):
 @pytest.mark.parametrize("delta_deg, rate_deg_s, cmd_deg", [(5.0, 50.0, 6.0), (0.0, 100.0, 60.0), (30.0, 20.0, 60.0),
                                                             (10.0, 400.0, 45.0)],
                          ids=["inside", "rate-limited", "at-the-stop", "both-demands-clipped"])
+@pytest.mark.slow
 def test_vector_field_jacobians_against_central_differences(form, delta_deg, rate_deg_s, cmd_deg):
     """d f / d (x, u, params) by jacfwd against central differences (h = 1e-6 in rad-sized units) at points inside,
     rate-limited, at the stop and with both demands clipped: for the hard form away from the switching surfaces,
@@ -141,6 +144,7 @@ def test_vector_field_jacobians_against_central_differences(form, delta_deg, rat
 
 
 @pytest.mark.parametrize("form, t1", [(Hard(), 0.03), (Smooth(50.0), 0.12)], ids=["hard", "smooth"])
+@pytest.mark.slow
 def test_trajectory_gradient_through_the_limits_against_central_differences(form, t1):
     """d (delta, delta_dot, q)(t1) / d (actuator frequency, damping, C_M scale) by autodiff through the solve against
     central differences at rtol 1e-10. Hard: t1 = 0.03 s, the rate limit and the demand clip active throughout (no
@@ -264,6 +268,7 @@ def test_the_signoff_commands_build_the_hard_form(tmp_path):
 
 
 # ---------------------------------------------------------------- the fin's authority (trim evidence)
+@pytest.mark.slow
 def test_the_fin_authority_is_where_the_trim_fin_reaches_the_limit(monkeypatch):
     """At 7.9 km and 651 m/s (the least robust steady state's flight condition in docs/fin-limits.md), the
     trim fin is 30 deg at the reported angle of attack and a_z; the paper's airframe is symmetric; a weaker

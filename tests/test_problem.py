@@ -257,6 +257,7 @@ print(attempt())                        # the application selected float32
 '''
 
 
+@pytest.mark.slow
 def test_a_problem_never_computes_in_float32_silently(tmp_path):
     """Item 9 of issue #22: the README's snippet without x64 ran in float32 while float64 is the default."""
     import os

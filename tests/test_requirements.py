@@ -111,6 +111,7 @@ def control_gain_bound(gm_db, pm_deg):
 
 
 @pytest.mark.parametrize("start", [1.0, 5.0])  # 5.0: beyond k*, violating the requirement
+@pytest.mark.slow
 def test_a_hard_gain_margin_stops_the_gain_at_the_bound_python_control_gives(start):
     k_max = control_gain_bound(8.0, 30.0)
     res = ctpg.tune(lag(start, (ctpg.Margins(8.0, 30.0, at=POINT),)), phases=PHASES)
@@ -122,6 +123,7 @@ def test_a_hard_gain_margin_stops_the_gain_at_the_bound_python_control_gives(sta
     assert gain(res.params_best) == pytest.approx(k_max, rel=1e-5)
 
 
+@pytest.mark.slow
 def test_an_infeasible_start_is_first_moved_inside_the_hard_requirements():
     """The restoration phase: from k0 = 5 (disk margin too small) the violation alone is minimised
     first (iteration 1, ``restore``), then the rounds end at the same bound as without it."""
@@ -222,6 +224,7 @@ def test_requirement_tables_round_trip_and_build_at_the_trimmed_points(tmp_path)
     assert req.alpha_required[0] == pytest.approx(disk_for(6.0, 30.0))
 
 
+@pytest.mark.slow
 def test_a_requirement_at_an_off_nominal_airframe_is_computed_at_that_airframe(tmp_path):
     """``at`` may name plant parameters (an airframe corner): the requirement's points carry them, and its measures are
     those of that airframe's frozen loops (poles against python-control's, via the analysis), not the nominal one's,
@@ -296,6 +299,7 @@ def test_train_and_analyse_a_missile_run_with_a_requirement(tmp_path, capsys):
     np.testing.assert_array_equal(cases[3].p, cases[0].p)
 
 
+@pytest.mark.slow
 def test_a_run_with_hard_requirements_resumes_with_the_same_rounds(tmp_path):
     """Stopped inside the augmented Lagrangian's rounds (iteration 20 of 35) and resumed: the same
     history, multipliers and result as the run that was not stopped."""

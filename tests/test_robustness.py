@@ -69,6 +69,7 @@ def peak_deviation(k: float, a: float, after: float, T: float = 40.0) -> float:
     return float(-res.fun)
 
 
+@pytest.mark.slow
 def test_the_robustness_of_each_kind_is_the_closed_form_and_its_time_the_extremum():
     res = robustness()
     rho, t_star = np.asarray(res.rho), np.asarray(res.t_star)
@@ -90,6 +91,7 @@ def test_the_robustness_of_each_kind_is_the_closed_form_and_its_time_the_extremu
     assert np.asarray(res.covered)[:, :5].all()
 
 
+@pytest.mark.slow
 def test_the_gradient_matches_central_differences_the_closed_form_and_discretise_then_optimise():
     p = second_order_parameters(K)
     g = np.asarray(robustness().grad)[..., 0]  # (scenario, requirement)
@@ -129,6 +131,7 @@ def _gain(p: np.ndarray) -> float:
     return lo + (hi - lo) / (1 + math.exp(-float(p[0])))
 
 
+@pytest.mark.slow
 def test_the_derivatives_in_the_scenario_match_central_differences():
     pr = second_order_problem(K, a=np.array(A), requirements=REQS[:1] + REQS[5:]).with_varying_theta()
     p = jnp.asarray(pr.p0)
@@ -149,6 +152,7 @@ def test_the_derivatives_in_the_scenario_match_central_differences():
     assert np.all(np.asarray(out.d_theta)[:, 0] > 0)
 
 
+@pytest.mark.slow
 def test_a_diverging_scenario_is_not_measured_and_counts_as_violated():
     pr = second_order_problem(0.2, a=np.array([1.0, -1.0]), requirements=REQS[:1])  # a = -1, k = 0.2: s^2 - s + 0.2 is unstable
     res = ensemble_robustness(pr, pr.p0, grad="p")
@@ -158,6 +162,7 @@ def test_a_diverging_scenario_is_not_measured_and_counts_as_violated():
     assert v.violations == 1 and v.counted()[0][1, 0] > 0 and v.worst == math.inf
 
 
+@pytest.mark.slow
 def test_a_requirement_without_a_gradient_keeps_its_robustness_and_spares_the_others():
     """``x_1 >= -1`` on a signal whose derivative is NaN (a custom JVP; m_s is not finite), added to the
     six requirements: its robustness is still 1, at t = 0, but its gradient is not computed (grad_ok
@@ -185,6 +190,7 @@ def test_a_requirement_without_a_gradient_keeps_its_robustness_and_spares_the_ot
     assert np.all(ab.jac == 0.0)
 
 
+@pytest.mark.slow
 def test_the_robustness_agrees_with_rtamt_on_the_same_sampled_signals():
     """rtamt's discrete-time monitor on x_1 sampled every 10 ms from the same dense solution: its
     robustness is that of the samples, so it may exceed the dense one (an ``always`` extremum

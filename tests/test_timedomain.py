@@ -86,6 +86,7 @@ def problem(which: str):
     ("u_max", (1.0, 5.0), 2.0),
     ("rise", (8.0, 1.0), k_rise()),
 ])
+@pytest.mark.slow
 def test_a_hard_time_domain_requirement_stops_the_gain_where_it_binds(which, starts, k_bound):
     assert (k_bound < K_FREE) == (which != "rise")  # each binds: the free optimum violates it
     for start in starts:  # feasible, then infeasible
@@ -96,6 +97,7 @@ def test_a_hard_time_domain_requirement_stops_the_gain_where_it_binds(which, sta
         assert res.state.multipliers.lam[0][0, 0] > 0  # active
 
 
+@pytest.mark.slow
 def test_an_inactive_time_domain_requirement_leaves_the_unconstrained_optimum():
     res = ctpg.tune(problem("inactive"), phases=PHASES, p0=second_order_parameters(1.0))
     assert second_order_gain(res.params_final) == pytest.approx(K_FREE, rel=1e-4)
@@ -103,6 +105,7 @@ def test_an_inactive_time_domain_requirement_leaves_the_unconstrained_optimum():
     assert res.state.multipliers.lam[0][0, 0] == 0.0
 
 
+@pytest.mark.slow
 def test_a_soft_time_domain_requirement_is_its_weighted_penalty():
     """``J(k) + 30 max(0, overshoot(k) - 0.1)^2``, minimised in closed form."""
     merit = lambda k: second_order_cost(k) + 30.0 * max(0.0, second_order_overshoot(k) - 0.1) ** 2
@@ -138,6 +141,7 @@ def overshoot_where(limit: float, name: str = "overshoot", hard: bool = True):
                           **({} if hard else {"weight": 30.0}))
 
 
+@pytest.mark.slow
 def test_mining_extends_a_hard_time_domain_requirements_multipliers_per_covered_scenario():
     """Round 0 on a = 1, 1.2, 3 (the requirement covers the first two; a = 1 binds at k_overshoot());
     mining appends a = 2 (not covered) and a = 0.8 (covered; binds at 0.64 k_overshoot(), zeta = a / (2 sqrt k)).
@@ -179,6 +183,7 @@ def test_multipliers_without_scenario_keys_keep_their_rows_first():
     np.testing.assert_array_equal(RequirementsEvaluator.aligned(new, [fewer]).lam[0], [[0.25]])  # keyed: a = 2's
 
 
+@pytest.mark.slow
 def test_a_soft_time_domain_requirement_that_covers_no_scenario_adds_nothing():
     """Its ``where`` selects none of the plants (a = 1): the unconstrained optimum, reported as covering none
     (the hard form: round 0 of the next test)."""
@@ -190,6 +195,7 @@ def test_a_soft_time_domain_requirement_that_covers_no_scenario_adds_nothing():
     assert float(last["cost"]) == pytest.approx(res.history[-1].J, rel=1e-12)  # no penalty term
 
 
+@pytest.mark.slow
 def test_mining_a_scenario_a_requirement_covers_when_it_covered_none():
     """Round 0 on a = 1 (the hard requirement, a <= 0.9, covers none): it adds nothing, the free optimum with
     an empty multiplier, reported as covering none; mining a = 0.8 makes it bind."""

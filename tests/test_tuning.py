@@ -92,6 +92,7 @@ def test_user_problem_evaluates_simulates_and_plots(capsys, user_run, small_conf
     assert (user_run / "figures" / "gain_history.png").exists()
 
 
+@pytest.mark.slow
 def test_evaluate_params_run_dir_uses_the_runs_config_or_refuses_the_mix(user_run, small_config, tmp_path, capsys):
     best = json.loads((user_run / "summary.json").read_text())["best_J"]
     assert cli.main(["evaluate", SPEC, "--params", str(user_run), "--json"]) == 0  # no --config: the run's own
@@ -171,6 +172,7 @@ def test_tune_in_python_with_resume(tmp_path, tiny):
         _ = ctpg.load_run(d).policy
 
 
+@pytest.mark.slow
 def test_tune_refuses_a_checkpoint_of_another_problem(tmp_path, tiny):
     d = tmp_path / "run"
     ctpg.train(tiny, d, phases=(ctpg.Adam(iterations=1),), progress=False, figures=False, log=lambda s: None)
@@ -184,6 +186,7 @@ def test_tune_refuses_a_checkpoint_of_another_problem(tmp_path, tiny):
     assert not (tmp_path / "never").exists()  # refused before the folder is made
 
 
+@pytest.mark.slow
 def test_tune_with_a_target_records_evaluations_and_time_to_it(tmp_path, tiny):
     phases = (ctpg.Adam(iterations=3), ctpg.BFGS(iterations=2))
     full = ctpg.tune(tiny, phases=phases)
@@ -199,6 +202,7 @@ def test_tune_with_a_target_records_evaluations_and_time_to_it(tmp_path, tiny):
     assert rows[0].split(",")[-1] == "evaluations" and [int(r.split(",")[-1]) for r in rows[1:]] == [1, 2, 3]
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_changed_plant_file_and_accepts_it_on_request(tmp_path, capsys):
     """The issue's fault: the plant file of a run edited (mass 1 -> 5) between stop and resume."""
     import sys
@@ -226,6 +230,7 @@ def test_resume_refuses_a_changed_plant_file_and_accepts_it_on_request(tmp_path,
     assert cli.main(["train", spec, "--resume", "--out", str(out), "--no-progress", "--no-figures"]) == 0  # the change is the record now
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_problem_whose_cost_changed_where_nothing_else_shows_it(tmp_path, tiny):
     import dataclasses
 

@@ -52,6 +52,7 @@ def test_sampling_is_determined_by_the_seed(pendulum, settings):
     np.testing.assert_array_equal(a.params["mass_scale"], a.labels["mass_scale"])
 
 
+@pytest.mark.slow
 def test_same_seed_same_numbers_in_chunks(pendulum, nominal_settings):
     settings = nominal_settings
     scen = val.sample(pendulum, settings, 7, 5)  # 7 = 4 + 3: the last chunk is padded
@@ -66,6 +67,7 @@ def test_same_seed_same_numbers_in_chunks(pendulum, nominal_settings):
     assert moved.cost[0] == pytest.approx(r1.cost[6], rel=1e-10)
 
 
+@pytest.mark.slow
 def test_training_grid_at_nominal_parameters_reproduces_the_training_costs(pendulum, nominal_settings):
     settings = nominal_settings
     from ctpg.solve.ensemble import Ensemble
@@ -99,6 +101,7 @@ def test_metrics_of_a_first_order_response():
     assert math.isinf(never["settling_time"][0]) and np.isnan(never["rise_time"][0])
 
 
+@pytest.mark.slow
 def test_a_diverging_sample_is_counted_not_a_crash(tmp_path):
     prob = lqr_problem(np.array([[2.0]]), np.array([[1.0]]), np.eye(1), np.eye(1), np.eye(1), np.zeros((1, 1)),
                        np.array([[1e-3]]), T=10.0, rtol=1e-5, atol=1e-8)  # x = x0 e^{2t}: leaves |x| < 1e6 for x0 > 2.1e-3
@@ -180,6 +183,7 @@ EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
     pytest.param(["missile"], id="missile", marks=pytest.mark.slow),
     pytest.param([f"{EXAMPLES / 'template_problem.py'}:make_problem", "--config", str(EXAMPLES / "template.toml")], id="template"),
 ])
+@pytest.mark.slow
 def test_every_replay_line_reproduces_its_cost(problem, tmp_path, capsys):
     """Each problem's own uncertainty model (a plant parameter that is also a grid label included:
     the template's mass_scale, the pendulum's)."""
