@@ -127,11 +127,17 @@ def test_bad_searchers_and_units_are_named(resonance, kw, message):
 
 
 def test_bad_names_and_settings_and_a_missing_package_are_named(monkeypatch):
-    with pytest.raises(ValidationError, match="--search: unknown search 'nelder'; known: adjoint, ngopt, cma, uniform"):
+    with pytest.raises(ValidationError, match="--search: unknown search 'nelder'; known: adjoint, ngopt, cma, uniform, adjoint\\+ngopt"):
         search_named("nelder", "--search")
     assert isinstance(search_named("cma"), CMAES) and isinstance(search_named("uniform"), Uniform)
     with pytest.raises(ValidationError, match="falsify.starts: must be a positive integer"):
         AdjointSearch(starts=0)
+    with pytest.raises(ValidationError, match=r"falsify.explore: must be a fraction of the budget in \(0, 1\), got 1.0"):
+        AdjointSearch(explore=1.0)
+    with pytest.raises(ValidationError, match=r"falsify.explorer: must be a searcher on costs alone"):
+        AdjointSearch(explorer=AdjointSearch())
+    with pytest.raises(ValidationError, match="falsify.min_steps: must be an integer >= 0"):
+        AdjointSearch(min_steps=-1)
     with pytest.raises(ValidationError, match=r"falsify.search.sigma0: must be in \(0, 1\]"):
         CMAES(sigma0=0.0)
     with pytest.raises(ValidationError, match="falsify.search.popsize"):
@@ -144,8 +150,9 @@ def test_bad_names_and_settings_and_a_missing_package_are_named(monkeypatch):
         return real(name, *a, **k)
 
     monkeypatch.setattr(importlib, "import_module", missing)
-    for search, module in ((NGOpt(), "nevergrad"), (CMAES(), "cma")):
-        with pytest.raises(MissingSearchPackage, match=rf"the {search.name} search needs the '{module}' package, which is not "
+    for search, name, module in ((NGOpt(), "ngopt", "nevergrad"), (CMAES(), "cma", "cma"),
+                                 (search_named("adjoint+ngopt"), "ngopt", "nevergrad")):  # its global phase's package
+        with pytest.raises(MissingSearchPackage, match=rf"the {name} search needs the '{module}' package, which is not "
                            r"installed: pip install 'ctpg\[search\]'"):
             search.check_available()
     assert issubclass(MissingSearchPackage, ValidationError)
@@ -171,7 +178,7 @@ def test_the_command_line_runs_the_named_searchers_and_reports_the_accounting(tm
     assert "Budget: 10 forward-solve equivalents" in report and "`--budget-unit forward_solves`" in report
     assert "| ngopt | 10 (10) |" in report and "The cma search: CMA-ES by the cma package" in report
     assert cli.main([*argv, "--search", "adjoint,nelder", "--out", str(tmp_path / "g")]) == 2
-    assert "--search: unknown search 'nelder'; known: adjoint, ngopt, cma, uniform" in capsys.readouterr().err
+    assert "--search: unknown search 'nelder'; known: adjoint, ngopt, cma, uniform, adjoint+ngopt" in capsys.readouterr().err
     real = importlib.import_module
     monkeypatch.setattr(importlib, "import_module",
                         lambda name, *a, **k: (_ for _ in ()).throw(ImportError(name)) if name == "cma" else real(name, *a, **k))
@@ -201,3 +208,32 @@ def test_the_2d_known_answer_of_the_comparison_is_the_simulated_cost(resonance):
     # docs/falsification.md's known answer
     assert (w_star, s_star, J_star) == (pytest.approx(1.4053, abs=1e-4), 1.0, pytest.approx(238.935460, rel=1e-8))
     assert resonance_worst((0.5, 3.0), phase=-1.0)[1] == pytest.approx(0.833 * J_star, rel=1e-3)  # the other corner's peak
+
+
+RANGE_2D = {"w": (0.5, 3.0), "x[2]": (-1.0, 1.0)}
+
+
+@pytest.mark.slow
+def test_the_adjoint_search_with_ngopts_global_phase(resonance):
+    """``adjoint+ngopt``: NGOpt spends the global phase (30 %), the adjoint's ascents the rest. On the 2-D resonance
+    at 100 forward solves (a cost with its gradient counted 4.523), it reaches the closed-form worst case in every
+    seed, where the uniform global phase stops short (below 0.9 of J* in one of seeds 0 to 2); below one six-step
+    ascent (20 forward solves) the whole budget is NGOpt's, scenario for scenario."""
+    search = search_named("adjoint+ngopt")
+    assert search.explorer == NGOpt() and fmod.search_label(search) == "adjoint+ngopt"
+    J = max(resonance_worst(RANGE_2D["w"], phase=s)[1] for s in (-1.0, 1.0))  # J is convex in s: a side of the box
+    found = {}
+    for name, s in (("hybrid", search), ("adjoint", AdjointSearch())):
+        for seed in (0, 1, 2):
+            f = falsify(resonance, resonance.p0, ranges=RANGE_2D, budget=100, seed=seed, search=s,
+                        budget_unit="forward_solves", solve_ratio=4.523)
+            found[name, seed] = f.worst[0]["cost"] / J
+            assert f.forward_solves <= 100 + 1e-9 and f.search == fmod.search_label(s)
+    assert min(found["hybrid", s] for s in (0, 1, 2)) >= 1 - 1e-5, found
+    assert min(found["adjoint", s] for s in (0, 1, 2)) < 0.9, found
+    a = falsify(resonance, resonance.p0, ranges=RANGE_2D, budget=20, seed=3, search=search, budget_unit="forward_solves",
+                solve_ratio=4.523)
+    b = falsify(resonance, resonance.p0, ranges=RANGE_2D, budget=20, seed=3, search=NGOpt(), budget_unit="forward_solves",
+                solve_ratio=4.523)
+    assert a.gradient_evaluations == 0 and a.evaluations == 20
+    np.testing.assert_array_equal(a.points["w"], b.points["w"])

@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--out", type=Path, default=OUT, help="output folder (default docs/falsification/search)")
     args = ap.parse_args(argv)
     from ctpg.reporting.files import write_json
-    from ctpg.signoff.falsify import CMAES, AdjointSearch, NGOpt, Uniform, falsify
+    from ctpg.signoff.falsify import CMAES, AdjointSearch, NGOpt, Uniform, falsify, search_named
     from ctpg.systems.linear import resonance_problem
 
     ctpg.set_dtype("float64")
@@ -79,7 +79,8 @@ def main(argv: list[str] | None = None) -> None:
     runs = {"adjoint": (AdjointSearch(), "forward_solves"), "ngopt": (NGOpt(), "forward_solves"),
             "cma": (CMAES(), "forward_solves"), "uniform": (Uniform(), "forward_solves"),
             "adjoint, budget in evaluations": (AdjointSearch(), "evaluations"),
-            "adjoint, starts=1 (section 3)": (AdjointSearch(starts=1), "forward_solves")}
+            "adjoint, starts=1 (section 3)": (AdjointSearch(starts=1), "forward_solves"),
+            "adjoint+ngopt (section 3)": (search_named("adjoint+ngopt"), "forward_solves")}
     rows = []
     for name, (search, unit) in runs.items():
         for budget in BUDGETS:

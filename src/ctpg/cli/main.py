@@ -497,7 +497,8 @@ def parser() -> argparse.ArgumentParser:
                    help="evaluations: a cost with or without its gradient spends one (default); forward_solves: a cost alone "
                    "spends one, a cost with its gradient what it measures on the problem")
     p.add_argument("--search", default="adjoint", metavar="NAMES", help="the searchers, comma-separated: adjoint (default), "
-                   "ngopt (nevergrad), cma (CMA-ES), uniform; ngopt and cma need pip install 'ctpg[search]'")
+                   "ngopt (nevergrad), cma (CMA-ES), uniform, adjoint+ngopt (NGOpt's global phase, then adjoint ascents); "
+                   "ngopt, cma and adjoint+ngopt need pip install 'ctpg[search]'")
     p.add_argument("--seed", type=options.seed, default=0, help="seed of the initial samples (default 0)")
     options.source_options(p, "TOML: a [validation] table (its ranges are the search space) and, for a PROBLEM, the problem's "
                     "config as other commands take it")

@@ -144,6 +144,9 @@ SEARCH_WORDS = {
              "at a time (Meunier et al., IEEE TEVC 2022).",
     "cma": "CMA-ES by the cma package (Hansen & Ostermeier 2001), one population per batch, restarted with twice the "
            "population when it stops early (IPOP, Auger & Hansen 2005).",
+    "adjoint+ngopt": "NGOpt on the costs for 30 % of the budget (all of it where the rest would not give an ascent six "
+                     "steps), then the adjoint search's bounded ascents (L-BFGS-B with the costate's gradient) from the best "
+                     "distinct scenarios it found.",
 }
 
 

@@ -80,13 +80,14 @@ name one (``requirement=NAME``) to search it alone.
 from __future__ import annotations
 
 import abc
+import contextlib
 import dataclasses
 import importlib
 import math
 import os
 import time
 import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any, ClassVar, final
 
 import equinox as eqx
@@ -416,6 +417,17 @@ class _Evaluator:
         """What is left of the budget, in its unit (an int when the unit is evaluations)."""
         return self.budget - self.spent
 
+    @contextlib.contextmanager
+    def capped(self, n: float) -> Iterator[None]:
+        """The budget cut to what has been spent plus ``n`` while the block runs (a global phase of a search that
+        spends the budget it is given), and restored after it."""
+        full = self.budget
+        self.budget = min(full, self.spent + n)
+        try:
+            yield
+        finally:
+            self.budget = full
+
     @property
     def evaluations_left(self) -> int:
         """How many costs alone the budget has left."""
@@ -660,27 +672,57 @@ class AbstractSearch(eqx.Module):
 
 @final
 class AdjointSearch(AbstractSearch):
-    """The adjoint search (module docstring): a quarter of the budget on uniform samples (at least ``starts``),
-    then bounded ascent by SciPy's L-BFGS-B (Byrd, Lu, Nocedal & Zhu 1995) with the adjoint's scenario gradient
-    from the best distinct samples, the first ``starts`` ascents sharing the budget evenly.
+    """The adjoint search (module docstring): a global phase on costs alone, then bounded ascent by SciPy's
+    L-BFGS-B (Byrd, Lu, Nocedal & Zhu 1995) with the adjoint's scenario gradient from the best distinct
+    scenarios found, the ascents sharing the rest of the budget evenly.
 
-    In the unit ``forward_solves`` the quarter and the shares are of the forward-solve budget, and an ascent
+    - The global phase spends ``explore`` of the budget (at least ``starts`` evaluations). ``explorer`` runs it:
+      None for uniform samples (the default), or a black-box searcher such as :class:`NGOpt`, which learns
+      where the worst region lies from the costs and leaves the ascents better starts (issue #37, section 3).
+    - Each ascent gets at least ``min_steps`` cost-and-gradient evaluations: with a budget too small for
+      ``starts`` of them, fewer ascents run (one at least), each with its share; with an ``explorer`` and a
+      rest too small for one such ascent, the explorer spends the whole budget. With ``min_steps = 0`` the
+      first ``starts`` ascents share the rest, whatever its size.
+
+    In the unit ``forward_solves`` the fractions and shares are of the forward-solve budget, and an ascent
     step spends ``solve_ratio`` of it."""
 
     starts: int = 4
+    explore: float = 0.25
+    explorer: AbstractSearch | None = None
+    min_steps: int = 0
     name: ClassVar[str] = "adjoint"
     gradients: ClassVar[bool] = True
 
     def __check_init__(self) -> None:
         require(isinstance(self.starts, int) and not isinstance(self.starts, bool) and self.starts >= 1, ValidationError,
                 "falsify", "starts", "must be a positive integer", self.starts)
+        require(isinstance(self.explore, int | float) and not isinstance(self.explore, bool) and 0 < self.explore < 1,
+                ValidationError, "falsify", "explore", "must be a fraction of the budget in (0, 1)", self.explore)
+        require(self.explorer is None or (isinstance(self.explorer, AbstractSearch) and not self.explorer.gradients),
+                ValidationError, "falsify", "explorer", "must be a searcher on costs alone (e.g. NGOpt()) or None",
+                self.explorer)
+        require(isinstance(self.min_steps, int) and not isinstance(self.min_steps, bool) and self.min_steps >= 0,
+                ValidationError, "falsify", "min_steps", "must be an integer >= 0", self.min_steps)
+
+    def check_available(self) -> None:
+        if self.explorer is not None:
+            self.explorer.check_available()
 
     def run(self, ev: _Evaluator, rng: np.random.Generator, chunk: int) -> None:
         import scipy.optimize
 
         starts, budget = self.starts, ev.budget
-        n_init = min(budget, max(starts, budget // 4))
-        ev.sample(rng, n_init, chunk)
+        n_init = min(budget, max(starts, int(budget * self.explore)))
+        if self.explorer is not None and self.min_steps and budget - n_init < self.min_steps * ev.grad_cost:
+            n_init = budget  # no ascent of min_steps fits in the rest: the explorer's search is the better use of it
+        if self.explorer is None:
+            ev.sample(rng, n_init, chunk)
+        else:
+            with ev.capped(n_init):
+                self.explorer.run(ev, rng, chunk)
+        if self.min_steps:  # as many ascents as the rest affords, each with min_steps steps, at least one
+            starts = max(1, min(starts, math.floor(ev.left / (self.min_steps * ev.grad_cost) + 1e-9)))
         visited: list[np.ndarray] = []  # where local searches started and ended
         while ev.left >= 1 - 1e-9:
             if ev.left < ev.grad_cost - 1e-9:  # too little left for a gradient: samples
@@ -842,12 +884,18 @@ class CMAES(AbstractSearch):
             popsize *= 2
 
 
-#: The searchers by their command-line and config names.
-SEARCHES: dict[str, type[AbstractSearch]] = {"adjoint": AdjointSearch, "ngopt": NGOpt, "cma": CMAES, "uniform": Uniform}
+#: The searchers by their command-line and config names, each with its settings. ``adjoint+ngopt`` is the
+#: adjoint search whose global phase is NGOpt's (30 % of the budget, or all of it where the rest would not
+#: give an ascent six steps): on the 2-D resonance it finds the known answer in every seed from 100 forward
+#: solves on (docs/falsification.md, "Closing the low-budget gap").
+SEARCHES: dict[str, Callable[[], AbstractSearch]] = {
+    "adjoint": AdjointSearch, "ngopt": NGOpt, "cma": CMAES, "uniform": Uniform,
+    "adjoint+ngopt": lambda: AdjointSearch(explore=0.3, explorer=NGOpt(), min_steps=6),
+}
 
 
 def search_named(name: str, key: str = "falsify.search") -> AbstractSearch:
-    """The searcher of a command-line or config name (:data:`SEARCHES`), with its default settings.
+    """The searcher of a command-line or config name (:data:`SEARCHES`), with its settings there.
 
     Raises:
         ValidationError: an unknown name, listing the known ones.
@@ -855,6 +903,13 @@ def search_named(name: str, key: str = "falsify.search") -> AbstractSearch:
     if name not in SEARCHES:
         raise ValidationError(f"{key}: unknown search {name!r}; known: {', '.join(SEARCHES)}")
     return SEARCHES[name]()
+
+
+def search_label(search: AbstractSearch) -> str:
+    """A searcher's label in a result and a report: its ``name``, and ``+`` its explorer's for an adjoint search
+    with a global phase of its own (``"adjoint+ngopt"``)."""
+    explorer = getattr(search, "explorer", None)
+    return search.name if explorer is None else f"{search.name}+{explorer.name}"
 
 
 def measure_solve_ratio(ev: _Evaluator, repeats: int = 15, within: float = 1.0) -> float:
@@ -931,7 +986,7 @@ def falsify(problem: Problem, p: Any, *, ranges: Mapping[str, Sequence[float]] |
     check_budget(budget, len(space.names), requirements=len(reqs or ()))
     ev = _Evaluator(problem, p, space, method or Interpolating(), budget, reqs=reqs)
     ratio, measured = (None, False) if not search.gradients else (solve_ratio, False)
-    done = lambda interrupted=False: _result(ev, search.name, budget, seed, replay, n_worst, ev.local_searches, interrupted,
+    done = lambda interrupted=False: _result(ev, search_label(search), budget, seed, replay, n_worst, ev.local_searches, interrupted,
                                              unit=budget_unit, ratio=ratio, measured=measured, wall=wall, cpu=cpu)
     try:
         if search.gradients and solve_ratio is None:
