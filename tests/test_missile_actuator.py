@@ -236,13 +236,19 @@ def test_limits_objects_refuse_bad_values():
 
 
 def test_the_papers_cases_have_no_limits():
-    """base, unscaled, discrete (and every built-in case) leave [problem.actuator] out: the paper's plant."""
+    """base, unscaled, discrete (and every built-in case but issue #34's spec) leave [problem.actuator] out: the
+    paper's plant. The spec case has the limits of docs/fin-limits.md, smooth in training, and anti-windup."""
     from ctpg.runs import config as cfgmod
 
     entry = registry.BUILTIN["missile"]
+    assert "spec" in entry.cases
     for case in entry.cases:
         cfg = cfgmod.load("missile", case, None)
-        assert not cfg.problem.get("actuator"), case
+        assert bool(cfg.problem.get("actuator")) == (case == "spec"), case
+    spec = cfgmod.load("missile", "spec", None)
+    assert spec.problem["actuator"] == {"max_deflection_deg": 30.0, "max_rate_deg_s": 500.0, "training_form": "smooth",
+                                        "sharpness": 50.0, "anti_windup_gain": 20.0}
+    assert spec.problem["policy"]["inputs"] == ["M", "h"]
 
 
 def test_the_signoff_commands_build_the_hard_form(tmp_path):
