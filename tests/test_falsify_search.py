@@ -237,3 +237,27 @@ def test_the_adjoint_search_with_ngopts_global_phase(resonance):
                 solve_ratio=4.523)
     assert a.gradient_evaluations == 0 and a.evaluations == 20
     np.testing.assert_array_equal(a.points["w"], b.points["w"])
+
+
+@pytest.mark.slow
+def test_the_8d_known_answer_and_the_adjoint_search_on_it():
+    """ctpg.systems.linear.box_problem: the enumerated worst vertex's cost is the simulated one (to 1e-8); J is a
+    convex quadratic (M positive definite), so nothing inside the box beats it; the adjoint search reaches it
+    at 100 forward solves in seeds 0 to 2 (docs/falsification.md, the 8-D table: every seed), where NGOpt's
+    global phase leads the hybrid's ascents to another vertex (0.897 of J*)."""
+    from ctpg.systems.linear import BOX_N, box_matrices, box_problem, box_worst
+
+    prob = box_problem()
+    x_star, J_star, J_2 = box_worst()
+    assert np.all(np.linalg.eigvalsh(box_matrices()[2]) > 0) and J_2 < J_star
+    at = {f"x[{i}]": ((v - 1e-12, v) if v > 0 else (v, v + 1e-12)) for i, v in enumerate(x_star)}
+    sim = falsify(prob, prob.p0, ranges=at, budget=1, search=Uniform()).costs[0]
+    assert sim == pytest.approx(J_star, rel=1e-8)
+    box = {f"x[{i}]": (-1.0, 1.0) for i in range(BOX_N)}
+    for seed in (0, 1, 2):
+        f = falsify(prob, prob.p0, ranges=box, budget=100, seed=seed, budget_unit="forward_solves", solve_ratio=4.523)
+        assert f.worst[0]["cost"] == pytest.approx(J_star, rel=1e-6)
+        assert f.worst[0]["cost"] <= J_star * (1 + 1e-7)
+    h = falsify(prob, prob.p0, ranges=box, budget=100, seed=0, search=search_named("adjoint+ngopt"),
+                budget_unit="forward_solves", solve_ratio=4.523)
+    assert h.worst[0]["cost"] / J_star == pytest.approx(0.896695, abs=1e-5)

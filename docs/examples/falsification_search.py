@@ -127,7 +127,8 @@ def table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def figure(rows: list[dict], ratio: float, path: Path) -> None:
+def figure(rows: list[dict], ratio: float, path: Path,
+           title: str = "2-D resonance known answer: the searchers at equal forward-solve cost") -> None:
     """The shortfall 1 - J_found / J* against the forward-solve budget: median (line) and range over the seeds (band)."""
     from ctpg.reporting.figures import new_figure, save
 
@@ -146,7 +147,7 @@ def figure(rows: list[dict], ratio: float, path: Path) -> None:
     ax.set_ylabel("shortfall 1 - J_found / J*")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(fontsize=8, title="median; band: range over 10 seeds", title_fontsize=8)
-    ax.set_title("2-D resonance known answer: the searchers at equal forward-solve cost", fontsize=10)
+    ax.set_title(title, fontsize=10)
     save(fig, path)
 
 

@@ -887,7 +887,9 @@ class CMAES(AbstractSearch):
 #: The searchers by their command-line and config names, each with its settings. ``adjoint+ngopt`` is the
 #: adjoint search whose global phase is NGOpt's (30 % of the budget, or all of it where the rest would not
 #: give an ascent six steps): on the 2-D resonance it finds the known answer in every seed from 100 forward
-#: solves on (docs/falsification.md, "Closing the low-budget gap").
+#: solves on (docs/falsification.md, "Closing the low-budget gap"); on the 8-D box (ctpg.systems.linear.box_problem)
+#: its ascents all end at one local vertex, where the plain adjoint search finds the worst: an option for low
+#: dimensions, not the default.
 SEARCHES: dict[str, Callable[[], AbstractSearch]] = {
     "adjoint": AdjointSearch, "ngopt": NGOpt, "cma": CMAES, "uniform": Uniform,
     "adjoint+ngopt": lambda: AdjointSearch(explore=0.3, explorer=NGOpt(), min_steps=6),

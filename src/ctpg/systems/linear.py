@@ -276,3 +276,53 @@ def resonance_worst(w_range: tuple[float, float] = (0.5, 3.0), phase: float = 0.
     res = so.minimize_scalar(lambda w: -resonance_cost(w, T, phase), bounds=(ws[max(i - 1, 0)], ws[min(i + 1, len(ws) - 1)]),
                              method="bounded", options={"xatol": 1e-10})
     return float(res.x), float(-res.fun)
+
+
+#: The box problem's dimension and horizon (s).
+BOX_N, BOX_T = 8, 5.0
+
+
+def box_matrices(n: int = BOX_N, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(A, Q, M)`` of :func:`box_problem`: a stable ``A`` (eigenvalues' real parts in ``[-1.5, -0.3]``, a
+    coupling of random rotations) drawn from ``seed``, an indefinite-sign weight ``Q = C^T C`` with random
+    ``C`` (so the worst initial state is not the all-ones corner), and ``M = int_0^T e^{A^T t} Q e^{A t} dt``
+    (Van Loan 1978), the cost's matrix: ``J(x_0) = x_0^T M x_0``."""
+    rng = np.random.default_rng(seed)
+    U, _ = np.linalg.qr(rng.standard_normal((n, n)))
+    D = np.diag(-rng.uniform(0.3, 1.5, n))
+    S = rng.standard_normal((n, n))
+    A = U @ D @ U.T + 0.8 * (S - S.T) / 2
+    assert np.max(np.linalg.eigvals(A).real) < 0
+    C = rng.standard_normal((3, n))
+    Q = C.T @ C
+    E = sla.expm(np.block([[-A.T, Q], [np.zeros((n, n)), A]]) * BOX_T)
+    return A, Q, E[n:, n:].T @ E[:n, n:]
+
+
+def box_problem(n: int = BOX_N, seed: int = 0) -> Problem:
+    """A falsification problem with a known answer in ``n`` dimensions (issue #37): the cost
+    ``int_0^T x^T Q x dt`` of ``x' = A x`` (:func:`box_matrices`; no input) from the initial state ``x_0``, searched
+    in the box ``[-1, 1]^n`` (the names ``x[0]``, ..., ``x[n-1]``). ``J = x_0^T M x_0`` is a convex quadratic, so
+    its maximum over the box lies at a vertex, and :func:`box_worst` finds it by enumerating the ``2^n``
+    vertices; a local ascent ends at a vertex too, but not always the best."""
+    A, Q, _ = box_matrices(n, seed)
+    plant = LinearPlant(A, np.zeros((n, 1)))
+    Qj = jnp.asarray(Q)
+    return Problem(plant=plant, structure=StaticFeedback(n_gains=1), policy=Linear(jnp.zeros((1, n))),
+                   cost=Cost(lambda t, x, xc, y, u, r: x @ Qj.astype(x.dtype) @ x),
+                   scenarios=Scenarios(np.zeros((1, n)), np.zeros((1, 1))), t_span=(0.0, BOX_T),
+                   solver=SolverSettings(rtol=1e-9, atol=1e-11), valid=StateBounds((-1e6,) * n, (1e6,) * n))
+
+
+def box_worst(n: int = BOX_N, seed: int = 0) -> tuple[np.ndarray, float, float]:
+    """``(x_0*, J*, J_2)``: the worst vertex of ``[-1, 1]^n`` for :func:`box_problem` by enumeration (``x_0`` and
+    ``-x_0`` tie), its cost, and the second-best cost over the vertices that are not ``+-x_0*``."""
+    import itertools
+
+    M = box_matrices(n, seed)[2]
+    V = np.array(list(itertools.product((-1.0, 1.0), repeat=n)))
+    J = np.einsum("ij,jk,ik->i", V, M, V)
+    order = np.argsort(-J)
+    best = V[order[0]]
+    second = next(J[i] for i in order if not (np.array_equal(V[i], best) or np.array_equal(V[i], -best)))
+    return best, float(J[order[0]]), float(second)
