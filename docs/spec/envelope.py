@@ -48,9 +48,9 @@ SPEC = "docs/requirements/spec.toml"
 LIMIT_DEG = 30.0
 #: The authority's trim grid: 0 to 30 deg of alpha in 0.25 deg steps (no command of the model needs more).
 ALPHA_GRID = np.arange(0.0, 30.0 + 1e-9, 0.25)
-#: Below this |command| no sample of the model is near the fin's authority (it is 77 m/s^2 or more at 3 s
-#: over the envelope, docs/fin-limits.md), so the trim is skipped there and the command counted inside.
-AUTHORITY_FROM = 40.0
+#: Below this |command| the trim is skipped and the command counted inside (judged): the output records the
+#: least authority found at 3 s over the samples trimmed, which must lie well above it.
+AUTHORITY_FROM = 20.0
 #: The rows whose envelope is the fin's authority, and the one whose envelope is the initial output.
 AUTHORITY_ROWS = ("settled", "steady_state", "fin_command")
 INITIAL_ROWS = ("overshoot",)
@@ -95,11 +95,16 @@ def main() -> None:
     if big.size:
         auth = fin_authority(pr, ctrl.p, h3[big], V3[big], LIMIT_DEG, theta=theta[big], alpha_deg=ALPHA_GRID)
         inside[big] = auth.holds(c[big])
+        side = np.where(c[big] >= 0, auth.a_z_max, -auth.a_z_min)  # the authority on the command's side
+        least_authority = float(np.min(side))
+    else:
+        least_authority = None
     out: dict = {"validation": str(args.validation), "samples": len(rows), "spec": SPEC,
                  "cost_median": float(np.median([float(r["cost"]) for r in rows])),
                  "failed": int(sum(r["status"] != "ok" for r in rows)),
                  "initially_beyond_the_overshoot_bound": int(np.sum(initially_beyond)),
-                 "beyond_the_fin_authority_at_3_s": int(np.sum(~inside)), "rows": {}}
+                 "beyond_the_fin_authority_at_3_s": int(np.sum(~inside)), "authority_trimmed_from": AUTHORITY_FROM,
+                 "least_authority_at_3_s": least_authority, "rows": {}}
     for name in ("settled", "overshoot", "rise", "steady_state", "fin_command"):
         col = np.array([float(r[f"robustness_{name}"]) if r[f"robustness_{name}"] != "" else np.nan for r in rows])
         covered = np.isfinite(col)
@@ -120,7 +125,8 @@ def main() -> None:
               f"({100 * i['pass_rate']:.2f} %, Wilson 95 % {100 * i['wilson_95'][0]:.2f}-{100 * i['wilson_95'][1]:.2f} %), "
               f"least robustness inside {out['rows'][name]['least_robustness_inside']:.4g}")
     print(f"a_z(0) beyond the overshoot bound: {out['initially_beyond_the_overshoot_bound']}; beyond the fin's authority at 3 s: "
-          f"{out['beyond_the_fin_authority_at_3_s']}; failed: {out['failed']}; median cost {out['cost_median']:.4f}")
+          f"{out['beyond_the_fin_authority_at_3_s']} (least authority trimmed {least_authority:.2f} m/s^2); failed: {out['failed']}; "
+          f"median cost {out['cost_median']:.4f}")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
 
