@@ -399,7 +399,7 @@ def test_a_config_requirement_s_robustness_is_the_closed_form():
                                                               r"simulated scenarios, not at operating points"),
     ({"kind": "overshoot", "signal": "x[0]", "max_fraction": 0.1, "band": 0.1},
      r"^unknown config key\(s\) requirements\[0\].band; an overshoot requirement takes: kind, signal, hard, weight, name, "
-     r"max_fraction, floor, min_command, command, during$"),
+     r"max_fraction, floor, offset, min_command, command, during$"),
     ({"kind": "settling", "signal": 3, "after": 1.0}, r"^requirements\[0\].signal: expected a string, got 3$"),
     ({"kind": "magnitude", "signal": "x[0]", "max_abs": "big"}, r"^requirements\[0\].max_abs: expected a number, got 'big'$"),
     ({"kind": "magnitude", "signal": "x[0]", "max_abs": 0.0}, r"^requirements\[0\].max_abs: must be a number > 0, got 0.0$"),
