@@ -584,8 +584,8 @@ def test_feedforward_autopilot_equations_and_config():
     assert pr.structure.feedforward and pr.names.K == ("K_A", "K_I", "K_R", "K_F") and pr.n_params == 10 * 3 + 10 * 10 + 10 * 4 + 24
     K = np.asarray(pr.policy_at(pr.p0)(jnp.array([0.1, 2.5, 6000.0])))
     assert K.shape == (4,) and abs(K[3]) < ms.K_F_MAX
-    with pytest.raises(config.ConfigError, match=r"problem\.policy\.widths: .*'three_loop_feedforward' maps 3 inputs \(abs_alpha, M, h\) to 4 gains "
-                                                 r"\(K_A, K_I, K_R, K_F\), got \[3, 10, 10, 3\]"):
+    with pytest.raises(config.ConfigError, match=r"problem\.policy\.widths: .*'three_loop_feedforward' maps 3 inputs "
+                                                 r"\(abs_alpha, M, h\) to 4 gains \(K_A, K_I, K_R, K_F\), got \[3, 10, 10, 3\]"):
         ms.from_config(structure="three_loop_feedforward", policy={"widths": [3, 10, 10, 3]})
     with pytest.raises(config.ConfigError, match=r"problem\.policy\.k_ub: structure 'three_loop' has 3 gains .*got 4 bounds"):
         ms.from_config(policy={"k_ub": [4.0, 0.2, 2.0, 0.01]})

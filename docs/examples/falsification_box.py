@@ -21,21 +21,15 @@ import ctpg
 from ctpg.systems.linear import BOX_N, box_problem, box_worst
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from falsification_search import BUDGETS, OUT, SEEDS, figure, table
+from falsification_search import BUDGETS, SEEDS, arguments, compare, figure, measure_ratio, table
 
 RANGE = {f"x[{i}]": (-1.0, 1.0) for i in range(BOX_N)}
 
 
 def main(argv: list[str] | None = None) -> None:
-    import argparse
-
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--ratio", type=float, help="a cost with its gradient in forward solves (default: measured)")
-    ap.add_argument("--out", type=Path, default=OUT, help="output folder (default docs/falsification/search)")
-    args = ap.parse_args(argv)
+    args = arguments(argv, __doc__)
     from ctpg.reporting.files import write_json
-    from ctpg.signoff.falsify import CMAES, NGOpt, Uniform, _Evaluator, _space, falsify, search_named
-    from ctpg.solve.gradients import Interpolating
+    from ctpg.signoff.falsify import CMAES, NGOpt, Uniform, falsify, search_named
 
     ctpg.set_dtype("float64")
     problem = box_problem()
@@ -43,33 +37,14 @@ def main(argv: list[str] | None = None) -> None:
     at = {k: (v - 1e-12, v) if v > 0 else (v, v + 1e-12) for k, v in zip(RANGE, x_star)}
     check = falsify(problem, problem.p0, ranges=at, budget=1, search=Uniform())
     assert abs(check.costs[0] / J_star - 1) < 1e-6, (check.costs[0], J_star)  # the closed form is the simulated cost
-    if args.ratio is None:
-        ev = _Evaluator(problem, problem.p0, _space(problem, RANGE), Interpolating(), 1)
-        ratios = [float(np.min(g) / np.min(c)) for c, g in (ev.timings(np.full(BOX_N, u), 31) for u in (0.25, 0.5, 0.8))]
-        ratio = float(np.median(ratios))
-    else:
-        ratio = args.ratio
+    points = [np.full(BOX_N, u) for u in (0.25, 0.5, 0.8)]
+    ratio = measure_ratio(problem, RANGE, points) if args.ratio is None else args.ratio
     print(f"J* = {J_star:.6f} at x0 = {x_star.tolist()}; second vertex {J_2 / J_star:.4f} of J*; "
           f"a cost with its gradient = {ratio:.3f} forward solves", flush=True)
-    runs = {"adjoint": search_named("adjoint"), "ngopt": NGOpt(), "cma": CMAES(), "uniform": Uniform(),
-            "adjoint+ngopt (section 3)": search_named("adjoint+ngopt")}
-    rows = []
-    for name, search in runs.items():
-        for budget in BUDGETS:
-            fr, fs, ng = [], [], []
-            for seed in SEEDS:
-                f = falsify(problem, problem.p0, ranges=RANGE, budget=budget, seed=seed, search=search,
-                            budget_unit="forward_solves", solve_ratio=ratio)
-                fr.append(f.worst[0]["cost"] / J_star)
-                fs.append(f.forward_solves)
-                ng.append(f.gradient_evaluations)
-            row = {"search": name, "budget": budget, "budget_unit": "forward_solves", "fraction": fr,
-                   "median": float(np.median(fr)), "min": float(np.min(fr)), "max": float(np.max(fr)),
-                   "forward_solves_median": float(np.median(fs)), "gradient_evaluations_median": float(np.median(ng))}
-            rows.append(row)
-            print(f"{name:28s} {budget:4d}: median {row['median']:.6f} min {row['min']:.6f} "
-                  f"(forward solves {row['forward_solves_median']:.1f}, with gradient {row['gradient_evaluations_median']:.0f})",
-                  flush=True)
+    unit = "forward_solves"
+    runs = {"adjoint": (search_named("adjoint"), unit), "ngopt": (NGOpt(), unit), "cma": (CMAES(), unit),
+            "uniform": (Uniform(), unit), "adjoint+ngopt (section 3)": (search_named("adjoint+ngopt"), unit)}
+    rows = compare(problem, RANGE, J_star, runs, ratio)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "box_8d.json", {

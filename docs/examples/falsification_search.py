@@ -42,28 +42,61 @@ def worst_2d() -> tuple[float, float, float]:
     return best
 
 
-def measure_ratio(problem, repeats: int = 31) -> float:
+def measure_ratio(problem, ranges=RANGE, points=([0.25, 0.25], [0.5, 0.5], [0.75, 0.9]), repeats: int = 31) -> float:
     """The ratio of a cost with gradient to a cost alone (wall time, single scenarios), as ``ctpg.falsify``
     measures it (the least time of each) but over more pairs and at three points of the box (the median of the
     three). (The committed run's 4.523 was the median of paired ratios, which reads higher under load.)"""
     from ctpg.signoff.falsify import _Evaluator, _space
     from ctpg.solve.gradients import Interpolating
 
-    ev = _Evaluator(problem, problem.p0, _space(problem, RANGE), Interpolating(), 1)
+    ev = _Evaluator(problem, problem.p0, _space(problem, ranges), Interpolating(), 1)
     ratios = []
-    for u in ([0.25, 0.25], [0.5, 0.5], [0.75, 0.9]):
-        t_cost, t_grad = ev.timings(np.array(u), repeats)
+    for u in points:
+        t_cost, t_grad = ev.timings(np.array(u, float), repeats)
         ratios.append(float(np.min(t_grad) / np.min(t_cost)))
     return float(np.median(ratios))
 
 
-def main(argv: list[str] | None = None) -> None:
+def arguments(argv: list[str] | None, doc: str):
+    """The comparison scripts' options: ``--ratio`` and ``--out``."""
     import argparse
 
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
     ap.add_argument("--ratio", type=float, help="a cost with its gradient in forward solves (default: measured)")
     ap.add_argument("--out", type=Path, default=OUT, help="output folder (default docs/falsification/search)")
-    args = ap.parse_args(argv)
+    return ap.parse_args(argv)
+
+
+def compare(problem, ranges, J_star: float, runs: dict, ratio: float) -> list[dict]:
+    """Each searcher of ``runs`` (name -> (searcher, budget unit)) at every budget and seed: the fraction of ``J*``
+    found, the forward solves, evaluations and gradients spent (medians over the seeds), printed as it goes."""
+    from ctpg.signoff.falsify import falsify
+
+    rows = []
+    for name, (search, unit) in runs.items():
+        for budget in BUDGETS:
+            fr, fs, ev, ng, wall = [], [], [], [], []
+            for seed in SEEDS:
+                f = falsify(problem, problem.p0, ranges=ranges, budget=budget, seed=seed, search=search, budget_unit=unit,
+                            solve_ratio=ratio)
+                fr.append(f.worst[0]["cost"] / J_star)
+                fs.append(f.forward_solves)
+                ev.append(f.evaluations)
+                ng.append(f.gradient_evaluations)
+                wall.append(f.wall_s)
+            row = {"search": name, "budget": budget, "budget_unit": unit, "fraction": fr, "median": float(np.median(fr)),
+                   "min": float(np.min(fr)), "max": float(np.max(fr)), "forward_solves_median": float(np.median(fs)),
+                   "evaluations_median": float(np.median(ev)), "gradient_evaluations_median": float(np.median(ng)),
+                   "wall_s_median": float(np.median(wall))}
+            rows.append(row)
+            print(f"{name:32s} {budget:4d} {unit:15s}: median {row['median']:.6f} min {row['min']:.6f} "
+                  f"(forward solves {row['forward_solves_median']:.1f}, evaluations {row['evaluations_median']:.0f}, "
+                  f"with gradient {row['gradient_evaluations_median']:.0f})", flush=True)
+    return rows
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = arguments(argv, __doc__)
     from ctpg.reporting.files import write_json
     from ctpg.signoff.falsify import CMAES, AdjointSearch, NGOpt, Uniform, falsify, search_named
     from ctpg.systems.linear import resonance_problem
@@ -81,26 +114,7 @@ def main(argv: list[str] | None = None) -> None:
             "adjoint, budget in evaluations": (AdjointSearch(), "evaluations"),
             "adjoint, starts=1 (section 3)": (AdjointSearch(starts=1), "forward_solves"),
             "adjoint+ngopt (section 3)": (search_named("adjoint+ngopt"), "forward_solves")}
-    rows = []
-    for name, (search, unit) in runs.items():
-        for budget in BUDGETS:
-            fr, fs, ev, ng, wall = [], [], [], [], []
-            for seed in SEEDS:
-                f = falsify(problem, problem.p0, ranges=RANGE, budget=budget, seed=seed, search=search, budget_unit=unit,
-                            solve_ratio=ratio)
-                fr.append(f.worst[0]["cost"] / J_star)
-                fs.append(f.forward_solves)
-                ev.append(f.evaluations)
-                ng.append(f.gradient_evaluations)
-                wall.append(f.wall_s)
-            row = {"search": name, "budget": budget, "budget_unit": unit, "fraction": fr, "median": float(np.median(fr)),
-                   "min": float(np.min(fr)), "max": float(np.max(fr)), "forward_solves_median": float(np.median(fs)),
-                   "evaluations_median": float(np.median(ev)), "gradient_evaluations_median": float(np.median(ng)),
-                   "wall_s_median": float(np.median(wall))}
-            rows.append(row)
-            print(f"{name:32s} {budget:4d} {unit:15s}: median {row['median']:.6f} min {row['min']:.6f} "
-                  f"(forward solves {row['forward_solves_median']:.1f}, evaluations {row['evaluations_median']:.0f}, "
-                  f"with gradient {row['gradient_evaluations_median']:.0f})", flush=True)
+    rows = compare(problem, RANGE, J_star, runs, ratio)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "resonance_2d.json", {
