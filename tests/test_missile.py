@@ -638,7 +638,7 @@ def test_the_schedule_takes_the_scheduling_variables_by_name():
     assert pr.n_params == 10 * 2 + 10 * 10 + 10 * 4 + 24
     K = np.asarray(pr.policy_at(pr.p0)(jnp.array([2.5, 6000.0])))
     assert K.shape == (4,) and np.all(np.isfinite(K))
-    with pytest.raises(config.ConfigError, match=r"problem\.policy\.inputs: inputs must be distinct names among abs_alpha, M, "
+    with pytest.raises(config.ConfigError, match=r"problem\.policy\.inputs: must be distinct names among abs_alpha, M, "
                                                  r"h, V, got \['M', 'alpha'\]"):
         ms.from_config(policy={"inputs": ["M", "alpha"], "widths": [2, 10, 10, 3], "input_scale": [4.0, 1.0]})
     with pytest.raises(config.ConfigError, match=r"problem\.policy\.widths: .* maps 2 inputs \(M, h\) to 3 gains"):
@@ -648,3 +648,12 @@ def test_the_schedule_takes_the_scheduling_variables_by_name():
         ms.from_config(policy={"inputs": ["M", "h"], "widths": [2, 10, 10, 3]})
     with pytest.raises(config.ConfigError, match=r"problem\.policy\.inputs: the LPV autopilot has its own"):
         ms.from_config(structure="lpv", policy={"inputs": ["M", "h"]})
+    with pytest.raises(config.ConfigError, match=r"problem\.policy\.input_scale: the paper's scales belong to the paper's "
+                                                 r"inputs .*e\.g\. \[4\.0, 11000\.0, 1000\.0\]"):
+        ms.from_config(policy={"inputs": ["M", "h", "V"]})  # three inputs, the paper's three scales: refused
+    from ctpg.errors import StructureError
+
+    with pytest.raises(StructureError, match=r"make_problem\.policy: must be given for the inputs \['M', 'h'\]"):
+        ms.make_problem(inputs=("M", "h"))
+    other = ms.from_config(policy={"inputs": ["abs_alpha", "h"], "widths": [2, 10, 10, 3], "input_scale": [0.5, 11000.0]})
+    assert other.names.surface.axes == ("abs_alpha", "h")  # the surface over the inputs the policy sees

@@ -106,12 +106,12 @@ def report_markdown(results: Sequence[Falsification], command: str = "", title: 
     if "adjoint" not in [r.search for r in results]:
         lines.append("")
     elif rob:
-        lines += ["", "The adjoint search: uniform samples (a quarter of the budget), then bounded descent (L-BFGS-B) on the "
+        lines += ["", "The adjoint search: uniform samples (a quarter of the budget by default), then bounded descent (L-BFGS-B) on the "
                   "least robustness over the searched requirements from the best distinct ones, with the gradient of the "
                   "active requirement (the one attaining the minimum) in the scenario variables from its costate, "
                   "started at the extremum's time (`docs/falsification.md`).", ""]
     else:
-        lines += ["", "The adjoint search: uniform samples (a quarter of the budget), then bounded ascent (L-BFGS-B) on the "
+        lines += ["", "The adjoint search: uniform samples (a quarter of the budget by default), then bounded ascent (L-BFGS-B) on the "
                   "scenario's cost from the best distinct ones, with the cost's gradient in the scenario variables from the "
                   "costate (`docs/falsification.md`). A failed scenario costs the problem's failure cost.", ""]
     for r in results:
@@ -144,9 +144,11 @@ SEARCH_WORDS = {
              "at a time (Meunier et al., IEEE TEVC 2022).",
     "cma": "CMA-ES by the cma package (Hansen & Ostermeier 2001), one population per batch, restarted with twice the "
            "population when it stops early (IPOP, Auger & Hansen 2005).",
-    "adjoint+ngopt": "NGOpt on the costs for 30 % of the budget (all of it where the rest would not give an ascent six "
-                     "steps), then the adjoint search's bounded ascents (L-BFGS-B with the costate's gradient) from the best "
-                     "distinct scenarios it found.",
+    "adjoint+ngopt": "NGOpt on the costs for a part of the budget (`explore`: 30 % in the `--search adjoint+ngopt` preset, "
+                     "all of it where the rest would not give an ascent `min_steps` steps), then the adjoint search's bounded "
+                     "ascents (L-BFGS-B with the costate's gradient) from the best distinct scenarios it found.",
+    "adjoint+cma": "CMA-ES on the costs for a part of the budget (`explore`), then the adjoint search's bounded ascents "
+                   "(L-BFGS-B with the costate's gradient) from the best distinct scenarios it found.",
 }
 
 

@@ -12,8 +12,9 @@ Jacobian by central differences (an algebraic map, no simulation).
 
 The search (:func:`falsify`), in the unit box ``u = (v - low) / (high - low)``:
 
-1. a quarter of the budget (at least ``starts``, at most all of it) on uniform samples with the
-   generator ``seed``, the costs only, batched;
+1. a quarter of the budget (``AdjointSearch.explore``; at least ``starts``, at most all of it) on uniform
+   samples with the generator ``seed``, the costs only, batched, or on a black-box searcher's global phase
+   (``AdjointSearch.explorer``, e.g. NGOpt);
 2. bounded ascent from the best sample, by SciPy's L-BFGS-B on ``-J(u)`` (Byrd, Lu, Nocedal &
    Zhu 1995), then from the next best a tenth of the box away from where the earlier ascents
    started and ended, and so on (more samples when none is left); the first ``starts`` ascents
@@ -910,8 +911,9 @@ def search_named(name: str, key: str = "falsify.search") -> AbstractSearch:
 def search_label(search: AbstractSearch) -> str:
     """A searcher's label in a result and a report: its ``name``, and ``+`` its explorer's for an adjoint search
     with a global phase of its own (``"adjoint+ngopt"``)."""
-    explorer = getattr(search, "explorer", None)
-    return search.name if explorer is None else f"{search.name}+{explorer.name}"
+    if isinstance(search, AdjointSearch) and search.explorer is not None:
+        return f"{search.name}+{search.explorer.name}"
+    return search.name
 
 
 def measure_solve_ratio(ev: _Evaluator, repeats: int = 15, within: float = 1.0) -> float:

@@ -283,16 +283,17 @@ BOX_N, BOX_T = 8, 5.0
 
 
 def box_matrices(n: int = BOX_N, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(A, Q, M)`` of :func:`box_problem`: a stable ``A`` (eigenvalues' real parts in ``[-1.5, -0.3]``, a
-    coupling of random rotations) drawn from ``seed``, an indefinite-sign weight ``Q = C^T C`` with random
-    ``C`` (so the worst initial state is not the all-ones corner), and ``M = int_0^T e^{A^T t} Q e^{A t} dt``
-    (Van Loan 1978), the cost's matrix: ``J(x_0) = x_0^T M x_0``."""
+    """``(A, Q, M)`` of :func:`box_problem`: a stable ``A = U D U^T + K`` drawn from ``seed``, ``D`` diagonal in
+    ``[-1.5, -0.3]`` and ``K`` skew-symmetric (so every eigenvalue's real part lies in ``[-1.5, -0.3]``:
+    Bendixson's theorem bounds it by the symmetric part's eigenvalues); a positive semidefinite weight
+    ``Q = C^T C`` of rank 3 with random ``C`` (entries of both signs, so the worst initial state is not the
+    all-ones corner); and ``M = int_0^T e^{A^T t} Q e^{A t} dt`` (Van Loan 1978), the cost's matrix:
+    ``J(x_0) = x_0^T M x_0``."""
     rng = np.random.default_rng(seed)
     U, _ = np.linalg.qr(rng.standard_normal((n, n)))
     D = np.diag(-rng.uniform(0.3, 1.5, n))
     S = rng.standard_normal((n, n))
     A = U @ D @ U.T + 0.8 * (S - S.T) / 2
-    assert np.max(np.linalg.eigvals(A).real) < 0
     C = rng.standard_normal((3, n))
     Q = C.T @ C
     E = sla.expm(np.block([[-A.T, Q], [np.zeros((n, n)), A]]) * BOX_T)

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 
 from ctpg.model.antiwindup import AbstractAntiWindup
-from ctpg.model.checks import ConfigError
+from ctpg.model.checks import ConfigError, require
 from ctpg.model.policies import MLP, Bounded, Constant, Normalised
 from ctpg.model.structures import AbstractStructure, AbstractTrimmable, StructureError
 from ctpg.systems.missile.plant import (
@@ -40,15 +40,15 @@ from ctpg.systems.missile.plant import (
 Array = jax.Array
 
 
-#: Characteristic maxima ``(alpha_max, M_max, h_max)`` normalising the policy inputs.
-INPUT_SCALE = (math.pi / 6, 4.0, 11000.0)
 #: The outputs a schedule may use, by name (:data:`ctpg.systems.missile.plant.Y_NAMES`): the flight
 #: condition and ``|alpha|`` (the paper's), and their index in ``y``.
 SCHEDULING_VARIABLES = {"abs_alpha": Y_ABS_ALPHA, "M": Y_MACH, "h": Y_H, "V": Y_V}
 #: The paper's scheduling variables (Section 4.2): ``|alpha|``, Mach and height.
 PAPER_INPUTS = ("abs_alpha", "M", "h")
-#: Each scheduling variable's characteristic maximum (its :data:`INPUT_SCALE` entry; 1000 m/s for ``V``).
+#: Each scheduling variable's characteristic maximum, normalising the policy's input (1000 m/s for ``V``).
 INPUT_SCALES = {"abs_alpha": math.pi / 6, "M": 4.0, "h": 11000.0, "V": 1000.0}
+#: Characteristic maxima ``(alpha_max, M_max, h_max)`` normalising the paper's policy inputs.
+INPUT_SCALE = tuple(INPUT_SCALES[v] for v in PAPER_INPUTS)
 #: Gain bounds of the scaling layer for ``(K_A, K_I, K_R)``.
 K_LB = (1e-3, 1e-3, 1e-3)
 K_UB = (4.0, 0.2, 2.0)
@@ -108,10 +108,11 @@ class ThreeLoopAutopilot(AbstractStructure, AbstractTrimmable):
 
     def __post_init__(self) -> None:
         self.n_gains = len(self.gain_names())
-        unknown = [v for v in self.inputs if v not in SCHEDULING_VARIABLES]
-        if not self.inputs or unknown or len(set(self.inputs)) != len(self.inputs):
-            raise StructureError(f"ThreeLoopAutopilot: inputs must be distinct names among {', '.join(SCHEDULING_VARIABLES)}, "
-                                 f"got {list(self.inputs)}")
+
+    def __check_init__(self) -> None:
+        ok = bool(self.inputs) and all(v in SCHEDULING_VARIABLES for v in self.inputs) and len(set(self.inputs)) == len(self.inputs)
+        require(ok, StructureError, "ThreeLoopAutopilot", "inputs", f"must be distinct names among {', '.join(SCHEDULING_VARIABLES)}",
+                list(self.inputs))
 
     def gain_names(self) -> tuple[str, ...]:
         """``(K_A, K_I, K_R)``, and ``K_F`` with the feedforward."""

@@ -12,12 +12,14 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from ctpg.model.antiwindup import AbstractAntiWindup, BackCalculation
+from ctpg.model.checks import require
 from ctpg.model.limits import Hard, Smooth
 from ctpg.model.policies import MLP, Bounded, Constant, Normalised
 from ctpg.model.problem import Cost, Problem, SolverSettings
 from ctpg.model.regularisers import L2Regulariser
 from ctpg.model.scenarios import Scenarios
 from ctpg.model.signals import Surface
+from ctpg.model.structures import StructureError
 from ctpg.systems.missile import lpv as missile_lpv
 from ctpg.systems.missile.autopilot import (
     FEEDFORWARD_POLICY,
@@ -84,6 +86,8 @@ def make_problem(
     """
     check_case(case)
     structure = ThreeLoopAutopilot(g=constants.g, feedforward=feedforward, anti_windup=anti_windup, inputs=tuple(inputs))
+    require(policy is not None or structure.inputs == PAPER_INPUTS, StructureError, "make_problem", "policy",
+            f"must be given for the inputs {list(structure.inputs)} (the default network normalises the paper's |alpha|, M, h)")
     if policy is None:
         policy = make_policy(case, seed=seed, init=init, dtype=dtype, **(FEEDFORWARD_POLICY if feedforward else {}))
     return Problem(
@@ -102,17 +106,21 @@ def make_problem(
     )
 
 
+#: The gain surfaces' range of each scheduling variable (the paper's figure's for ``|alpha|`` and Mach).
+SURFACE_RANGES = {**NAMES.surface.ranges, "h": (4000.0, 9000.0), "V": (600.0, 1000.0)}
+
+
 def scheduled_names(structure: ThreeLoopAutopilot) -> Any:
-    """:data:`NAMES` for ``structure``: its gains, its scheduling variables as the policy inputs, and gain
-    surfaces over Mach and height where ``|alpha|`` is not scheduled on."""
+    """:data:`NAMES` for ``structure``: its gains, its scheduling variables as the policy inputs, and the gain
+    surfaces over its first two scheduling variables (the paper's figure for the paper's inputs), the others
+    held at their median; none for a schedule on one variable."""
     names = dataclasses.replace(NAMES, K=structure.gain_names(), inputs=structure.inputs)
-    if "abs_alpha" in structure.inputs:
+    if structure.inputs == PAPER_INPUTS:
         return names
-    axes = tuple(v for v in ("M", "h", "V") if v in structure.inputs)[:2]
-    if len(axes) < 2:
+    if len(structure.inputs) < 2:
         return dataclasses.replace(names, surface=None)
-    ranges = {"M": (1.5, 3.2), "h": (4000.0, 9000.0), "V": (600.0, 1000.0)}
-    return dataclasses.replace(names, surface=Surface(axes, ranges={a: ranges[a] for a in axes}))
+    axes = structure.inputs[:2]
+    return dataclasses.replace(names, surface=Surface(axes, ranges={a: SURFACE_RANGES[a] for a in axes}))
 
 
 # ----------------------------------------------------------- config factory
@@ -201,7 +209,6 @@ def anti_windup(table: Mapping[str, Any] | None) -> BackCalculation | None:
     limit with ``anti_windup_gain`` (None when the key is left out). Raises
     :class:`ctpg.runs.config.ConfigError` naming the key of a bad value."""
     from ctpg.model.checks import ConfigError, reworded, section_from_dict
-    from ctpg.model.structures import StructureError
 
     ac = section_from_dict(ActuatorSection, table or {}, "problem.actuator")
     if ac.anti_windup_gain is None:
@@ -271,7 +278,6 @@ def from_config(
     from ctpg.model.policies import PolicyError
     from ctpg.model.problem import ProblemError
     from ctpg.model.scenarios import ScenarioError
-    from ctpg.model.structures import StructureError
 
     if structure not in STRUCTURES:
         raise ConfigError(f"problem.structure: unknown structure {structure!r}; known: {', '.join(STRUCTURES)}")
@@ -313,13 +319,15 @@ def from_config(
     try:
         names = ThreeLoopAutopilot(feedforward=feedforward, inputs=tuple(pc.inputs)).gain_names()
     except StructureError as exc:
-        raise ConfigError(f"problem.policy.inputs: {str(exc).split(': ', 1)[-1]}") from None
+        raise ConfigError(reworded(exc, "problem.policy") or f"problem.policy.inputs: {exc}") from None
     n, m = len(names), len(pc.inputs)
     if len(pc.widths) < 2 or pc.widths[0] != m or pc.widths[-1] != n:
         raise ConfigError(f"problem.policy.widths: the missile policy of structure {structure!r} maps {m} inputs "
                           f"({', '.join(pc.inputs)}) to {n} gains ({', '.join(names)}), got {pc.widths}")
-    if pc.kind != "constant" and len(pc.input_scale) != m:
-        raise ConfigError(f"problem.policy.input_scale: one scale per input ({', '.join(pc.inputs)}), e.g. "
+    paper_scales = list(pc.inputs) != list(PAPER_INPUTS) and list(pc.input_scale) == list(INPUT_SCALE)
+    if pc.kind != "constant" and (len(pc.input_scale) != m or paper_scales):
+        why = "one scale per input" if len(pc.input_scale) != m else "the paper's scales belong to the paper's inputs (|alpha|, M, h); give"
+        raise ConfigError(f"problem.policy.input_scale: {why} ({', '.join(pc.inputs)}), e.g. "
                           f"{[INPUT_SCALES[v] for v in pc.inputs]}, got {pc.input_scale}")
     for key in ("k_lb", "k_ub"):
         if len(getattr(pc, key)) != n:
