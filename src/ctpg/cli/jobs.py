@@ -648,9 +648,9 @@ def problem_controller(cfg: Any, spec: str, *, case: str | None, config: str | N
     if params is not None:
         # A run directory's parameters, applied to this config (not the run's own): the replay line names the
         # file, as `ctpg simulate` takes a run directory with its own config only (run_config).
-        file = Path(params) / "params_best.npy" if Path(params).is_dir() else Path(params)
+        file = rundir.params_file(params)
         return Controller(file.stem if Path(params).is_file() else Path(params).name, problem,
-                          rundir.load_params(params, problem.n_params), dataclasses.replace(replay, params=str(file)))
+                          rundir.load_params(file, problem.n_params), dataclasses.replace(replay, params=str(file)))
     return Controller("initial", problem, np.asarray(problem.p0, float), replay)
 
 

@@ -290,13 +290,17 @@ def save_params(run_dir: Path, final: np.ndarray, best: np.ndarray, layout: list
     write_json(run_dir / "params.json", {"final": np.asarray(final).tolist(), "best": np.asarray(best).tolist(), "layout": layout})
 
 
+def params_file(path: str | Path) -> Path:
+    """The file a ``--params`` value names: a run directory's best parameters (``params_best.npy``), or the file itself."""
+    path = Path(path)
+    return path / "params_best.npy" if path.is_dir() else path
+
+
 def load_params(path: str | Path, n: int | None = None) -> np.ndarray:
     """Parameters from ``.npy``, ``.json`` (a list of numbers, or an object with ``"best"``, as
-    ``params.json`` is) or a run directory (its best). Raises :class:`ValueError` naming the file
-    and what was expected, :class:`FileNotFoundError` for a missing one."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / "params_best.npy"
+    ``params.json`` is) or a run directory (its best, :func:`params_file`). Raises :class:`ValueError` naming
+    the file and what was expected, :class:`FileNotFoundError` for a missing one."""
+    path = params_file(path)
     if not path.exists():
         raise FileNotFoundError(f"parameter file not found: {path}")
     expected = "a list of numbers or an object with a \"best\" list (as params.json)"
